@@ -1,0 +1,125 @@
+"""Cylindrical stress components and the paper's (x, r) bins (paper §2.5, design §5).
+
+Both models' stresses are rotated to cylindrical components, then averaged over theta in
+square bins of the deformed (x, r) plane that the FE and AB data share.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+COMPONENTS = ("circumferential", "radial", "axial")
+
+
+def cylindrical_components(points: np.ndarray, stress: np.ndarray) -> np.ndarray:
+    """Circumferential, radial and axial normal stress.
+
+    points: (P,3) mm, deformed positions (axis x); stress: (P,3,3) Cartesian, MPa.
+    Returns (P,3) MPa, columns (sigma_theta_theta, sigma_rr, sigma_xx). Points on the axis
+    (r = 0) have no defined theta/r direction and are rejected.
+    """
+    points = np.asarray(points, dtype=float)
+    stress = np.asarray(stress, dtype=float)
+    if points.ndim != 2 or points.shape[1] != 3 or stress.shape != (points.shape[0], 3, 3):
+        raise ValueError(f"cylindrical_components: points (P,3) and stress (P,3,3) expected, got "
+                         f"{points.shape} and {stress.shape}")
+    r = np.hypot(points[:, 1], points[:, 2])
+    if np.any(r <= 0):
+        raise ValueError("cylindrical_components: a point lies on the vessel axis (r = 0)")
+    e_r = np.zeros_like(points)
+    e_r[:, 1] = points[:, 1] / r
+    e_r[:, 2] = points[:, 2] / r
+    e_t = np.zeros_like(points)
+    e_t[:, 1] = -points[:, 2] / r
+    e_t[:, 2] = points[:, 1] / r
+    out = np.empty((points.shape[0], 3))
+    out[:, 0] = np.einsum("pi,pij,pj->p", e_t, stress, e_t)
+    out[:, 1] = np.einsum("pi,pij,pj->p", e_r, stress, e_r)
+    out[:, 2] = stress[:, 0, 0]
+    return out
+
+
+@dataclass
+class BinGrid:
+    """Square bins of edge `size` (mm) starting at (x0, r0) in the deformed (x, r) plane."""
+
+    x0: float
+    r0: float
+    size: float
+    nx: int
+    nr: int
+
+    @classmethod
+    def covering(cls, x_range: tuple[float, float], r_range: tuple[float, float], size: float):
+        """The grid whose first bin starts at the lower corner of the given ranges (mm)."""
+        if not size > 0:
+            raise ValueError(f"bin size must be > 0 mm, got {size}")
+        nx = max(1, int(np.ceil((x_range[1] - x_range[0]) / size - 1e-9)))
+        nr = max(1, int(np.ceil((r_range[1] - r_range[0]) / size - 1e-9)))
+        return cls(float(x_range[0]), float(r_range[0]), float(size), nx, nr)
+
+    @property
+    def x_edges(self) -> np.ndarray:
+        return self.x0 + self.size * np.arange(self.nx + 1)
+
+    @property
+    def r_edges(self) -> np.ndarray:
+        return self.r0 + self.size * np.arange(self.nr + 1)
+
+    def index(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bin indices (ix, ir) of points (P,3); points beyond the grid go to the edge bins."""
+        x = points[:, 0]
+        r = np.hypot(points[:, 1], points[:, 2])
+        ix = np.clip(np.floor((x - self.x0) / self.size).astype(np.int64), 0, self.nx - 1)
+        ir = np.clip(np.floor((r - self.r0) / self.size).astype(np.int64), 0, self.nr - 1)
+        return ix, ir
+
+    def average(self, points: np.ndarray, values: np.ndarray, weights: np.ndarray | None = None):
+        """Mean of values (P,C) per bin -> (mean (nx,nr,C), count (nx,nr)); NaN in empty bins."""
+        values = np.asarray(values, dtype=float)
+        if values.ndim == 1:
+            values = values[:, None]
+        w = np.ones(len(points)) if weights is None else np.asarray(weights, dtype=float)
+        ix, ir = self.index(np.asarray(points, dtype=float))
+        flat = ix * self.nr + ir
+        n = self.nx * self.nr
+        wsum = np.bincount(flat, weights=w, minlength=n)
+        count = np.bincount(flat, minlength=n).reshape(self.nx, self.nr)
+        mean = np.full((n, values.shape[1]), np.nan)
+        nonzero = wsum > 0
+        for c in range(values.shape[1]):
+            s = np.bincount(flat, weights=w * values[:, c], minlength=n)
+            mean[nonzero, c] = s[nonzero] / wsum[nonzero]
+        return mean.reshape(self.nx, self.nr, values.shape[1]), count
+
+
+def compare_bins(fe_mean: np.ndarray, ab_mean: np.ndarray, fe_count: np.ndarray,
+                 ab_count: np.ndarray, min_count: int = 1) -> dict:
+    """The paper's Table 1/2 figures per component over the bins both models fill.
+
+    fe_mean, ab_mean: (nx,nr,3) MPa; counts (nx,nr). Returns per component: fe_mean_mpa and
+    ab_mean_mpa (means over the shared bins), average_inaccuracy_pct (mean over bins of
+    |AB - FE| / |FE|, the paper's measure) and robust_inaccuracy_pct (mean |AB - FE| over
+    mean |FE|, which a bin with FE stress near zero cannot blow up), and the bin count.
+    """
+    shared = (fe_count >= min_count) & (ab_count >= min_count)
+    out = {}
+    for c, name in enumerate(COMPONENTS):
+        fe = fe_mean[..., c][shared]
+        ab = ab_mean[..., c][shared]
+        if fe.size == 0:
+            raise ValueError("no (x, r) bin holds both FE and AB points: the models do not overlap")
+        diff = np.abs(ab - fe)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rel = diff / np.abs(fe)
+        rel = rel[np.isfinite(rel)]
+        out[name] = {
+            "fe_mean_mpa": float(fe.mean()),
+            "ab_mean_mpa": float(ab.mean()),
+            "average_inaccuracy_pct": float(100 * rel.mean()) if rel.size else float("nan"),
+            "robust_inaccuracy_pct": float(100 * diff.mean() / np.abs(fe).mean())
+            if np.abs(fe).mean() > 0 else float("nan"),
+            "bins": int(fe.size),
+        }
+    return out

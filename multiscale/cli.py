@@ -1,0 +1,147 @@
+"""The `multiscale` command.
+
+    multiscale run [SCENE] --out DIR [--set section.key=value ...] [--overwrite] [--dry-run]
+    multiscale calibrate fe|agents ...      (see `multiscale calibrate fe --help`)
+    multiscale scenes                       (list the built-in scenes)
+    multiscale keys                         (every scene key, unit and default, as Markdown)
+
+Bad input ends with one line `multiscale: error: ...` on stderr and exit status 2;
+numerical trouble with exit status 3. Nothing written earlier is touched by a failed run.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+EXIT_INPUT = 2
+EXIT_NUMERICAL = 3
+
+
+def _input_errors() -> tuple[type, ...]:
+    from .errors import OutputError, SceneError
+    classes: list[type] = [SceneError, OutputError]
+    for module, name in (("fe_models", "FEInputError"), ("ab_models", "ABInputError"),
+                         ("coupling", "CouplingError")):
+        try:
+            classes.append(getattr(__import__(module), name))
+        except (ImportError, AttributeError):
+            pass
+    return tuple(classes)
+
+
+def _numerical_errors() -> tuple[type, ...]:
+    classes: list[type] = []
+    for module, name in (("fe_models", "ConvergenceError"), ("ab_models", "NumericalError")):
+        try:
+            classes.append(getattr(__import__(module), name))
+        except (ImportError, AttributeError):
+            pass
+    return tuple(classes)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="multiscale", description="FE-AB multiscale artery model")
+    sub = p.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run a scene (FE -> agents -> coupling -> analysis)")
+    run.add_argument("scene", nargs="?", default=None,
+                     help="scene TOML file or built-in scene name (default: the embedded default)")
+    run.add_argument("--out", required=True, type=Path, help="output folder")
+    run.add_argument("--set", dest="overrides", action="append", default=[],
+                     metavar="SECTION.KEY=VALUE", help="override a scene key (repeatable)")
+    run.add_argument("--overwrite", action="store_true",
+                     help="replace an earlier run in --out (swapped in only when complete)")
+    run.add_argument("--dry-run", action="store_true",
+                     help="print what the scene will model (sizes, memory, time) and stop")
+    run.add_argument("--no-progress", action="store_true", help="no progress bars")
+    cal = sub.add_parser("calibrate", help="fit material or bond coefficients", add_help=False)
+    cal.add_argument("model", choices=["fe", "agents"])
+    cal.add_argument("rest", nargs=argparse.REMAINDER)
+    sub.add_parser("scenes", help="list the built-in scenes")
+    sub.add_parser("keys", help="print every scene key with unit and default (Markdown)")
+    return p
+
+
+def _run(args) -> int:
+    from mpi4py import MPI
+
+    from . import outdir
+    from .pipeline import run_scene
+    from .scene import load_scene
+
+    comm = MPI.COMM_WORLD
+    scene = load_scene(args.scene, args.overrides)
+    if args.dry_run:
+        from .dryrun import describe
+        if comm.rank == 0:
+            print(describe(scene))
+        return 0
+    out = args.out.resolve()
+    outdir.check_target(out, args.overwrite)
+    token = comm.bcast(f"{os.getpid()}" if comm.rank == 0 else None, root=0)
+    stage = outdir.staging_path(out, token)
+    if comm.rank == 0:
+        outdir.make_staging(out, token)
+    comm.barrier()
+    try:
+        summary = run_scene(scene, stage, comm=comm, progress=not args.no_progress)
+    except BaseException:
+        if comm.rank == 0:
+            outdir.discard(stage)
+        raise
+    comm.barrier()
+    if comm.rank == 0:
+        outdir.commit(stage, out)
+        _print_summary(summary, out)
+    return 0
+
+
+def _print_summary(summary: dict, out: Path) -> None:
+    fe = summary.get("fe", {})
+    ab = summary.get("ab", {})
+    print(f"scene {summary.get('scene')}: results in {out}")
+    print(f"  FE: {fe.get('cells')} cells, {fe.get('dofs')} dofs, ends {fe.get('ends')}, "
+          f"inner {fe.get('inner_radius_mm', float('nan')):.4f} mm, "
+          f"outer {fe.get('outer_radius_mm', float('nan')):.4f} mm, {fe.get('wall_s', 0):.1f} s")
+    if ab:
+        print(f"  AB: {ab.get('agents')} agents, {ab.get('bonds')} bonds, "
+              f"inner {ab.get('inner_radius_mm', float('nan')):.4f} mm, "
+              f"outer {ab.get('outer_radius_mm', float('nan')):.4f} mm, {ab.get('wall_s', 0):.1f} s")
+    for name, s in summary.get("stress", {}).items():
+        print(f"  {name:15s} FE {s['fe_mean_mpa']:+.4f} MPa  AB {s['ab_mean_mpa']:+.4f} MPa  "
+              f"average inaccuracy {s['average_inaccuracy_pct']:.1f} %  "
+              f"robust {s['robust_inaccuracy_pct']:.1f} %")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "run":
+            return _run(args)
+        if args.command == "calibrate":
+            if args.model == "fe":
+                from fe_models.calibration import main as calibrate
+            else:
+                from ab_models.calibration import main as calibrate
+            return calibrate(args.rest) or 0
+        if args.command == "scenes":
+            from .scene import builtin_scenes
+            print("\n".join(builtin_scenes()))
+            return 0
+        if args.command == "keys":
+            from .scene import markdown_table
+            print(markdown_table())
+            return 0
+    except _input_errors() as exc:
+        print(f"multiscale: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except _numerical_errors() as exc:
+        print(f"multiscale: numerical error: {exc}", file=sys.stderr)
+        return EXIT_NUMERICAL
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,243 @@
+"""One run of a scene: FE pressurisation -> agent seeding -> coupling -> analysis.
+
+The FE part runs on every MPI rank (dolfinx distributes the mesh); the agent part, the
+coupling and the analysis run on rank 0 from the gathered FE history file, so a run under
+`mpirun -n K` writes the same results as a serial one.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .atomic import write_json, write_text
+from .binning import COMPONENTS, BinGrid, compare_bins, cylindrical_components
+from .report import table_markdown, write_bins_csv, write_heatmaps
+
+PAPER_AGENTS = 1_767_269
+PAPER_WALL_VOLUME_MM3 = math.pi * (2.32**2 - 1.26**2) * 4.5
+
+
+def wall_volume(scene: dict) -> float:
+    """Reference wall volume of the scene's tube (mm^3), a quarter of it for a quarter sector."""
+    g = scene["geometry"]
+    v = math.pi * (g["outer_radius_mm"] ** 2 - g["inner_radius_mm"] ** 2) * g["length_mm"]
+    return v / 4 if g["sector"] == "quarter" else v
+
+
+def expected_agents(scene: dict) -> int:
+    """Agents the scene's wall holds at the paper's density scaled by (0.015 mm / radius)^3."""
+    density = PAPER_AGENTS / PAPER_WALL_VOLUME_MM3 * (0.015 / scene["agents"]["radius_mm"]) ** 3
+    return int(round(density * wall_volume(scene)))
+
+
+def bond_coefficients(scene: dict) -> np.ndarray:
+    """The bond c_1..c_6 (MPa) of the scene: from its calibration file or its coefficients."""
+    a = scene["agents"]
+    if a["calibration"]:
+        path = Path(a["calibration"])
+        try:
+            data = json.loads(path.read_text())
+            coeffs = np.asarray(data["coefficients_mpa"], dtype=float)
+        except (OSError, ValueError, KeyError) as exc:
+            from .errors import SceneError
+            raise SceneError(f"agents.calibration {path}: cannot read coefficients_mpa ({exc})") from None
+        return coeffs
+    return np.asarray(a["coefficients_mpa"], dtype=float)
+
+
+def _fe_stage(scene: dict, stage: Path, comm, progress: bool) -> dict:
+    from fe_models import run_pressurization
+    return run_pressurization(scene, stage, comm=comm, progress=progress)
+
+
+def seed_agents(scene: dict, history) -> tuple[np.ndarray, dict]:
+    """Seed the wall of the FE reference mesh with agents (paper §2.3). Returns (M,3) mm."""
+    import ab_models
+    import coupling
+
+    a = scene["agents"]
+    g = scene["geometry"]
+    radius = a["radius_mm"]
+    min_distance = a["min_distance_mm"] or ab_models.paper_min_distance(radius)
+    nodes, cells = history.nodes, history.cells
+    t0 = time.perf_counter()
+    if a["seeding"] == "per_cell":
+        corners = nodes[cells]
+        lower, upper = corners.min(axis=1), corners.max(axis=1)
+
+        def owner(points):
+            return coupling.locate(nodes, cells, points)[0]
+
+        points, _ = ab_models.seed_per_cell(lower, upper, owner, min_distance, seed=a["seed"])
+    else:
+        ri, ro = g["inner_radius_mm"], g["outer_radius_mm"]
+        quarter = g["sector"] == "quarter"
+
+        def inside(points):
+            r = np.hypot(points[:, 1], points[:, 2])
+            ok = (r >= ri) & (r <= ro)
+            if quarter:
+                ok &= (points[:, 1] >= 0) & (points[:, 2] >= 0)
+            return ok
+
+        lower, upper = nodes.min(axis=0), nodes.max(axis=0)
+        points = ab_models.seed_poisson_disc(inside, lower, upper, min_distance, seed=a["seed"])
+    info = {"min_distance_mm": float(min_distance), "seeding": a["seeding"],
+            "seed_wall_s": time.perf_counter() - t0, "seeded": int(len(points))}
+    return points, info
+
+
+def _surface_radius(r_ab: np.ndarray, r_fe: np.ndarray, fe_radius: float, mask: np.ndarray) -> float:
+    """AB surface radius: FE surface radius plus the mean radial deviation of the AB surface
+    agents from their FE-interpolated positions (both measured at the same material points)."""
+    if not mask.any():
+        return float("nan")
+    return float(fe_radius + np.mean(r_ab[mask] - r_fe[mask]))
+
+
+def run_scene(scene: dict, stage: Path, comm=None, progress: bool = True) -> dict:
+    """Run the whole scene into `stage` (an empty folder); return the summary dict."""
+    if comm is None:
+        from mpi4py import MPI
+        comm = MPI.COMM_WORLD
+    t_start = time.perf_counter()
+    items = set(scene["output"]["items"])
+    fe_summary = _fe_stage(scene, stage, comm, progress)
+    summary, failure = None, None
+    if comm.rank == 0:
+        try:
+            summary = _agent_stage(scene, stage, fe_summary, items, progress)
+            summary["wall_s"] = time.perf_counter() - t_start
+            if "fe_history" not in items:
+                (stage / "fe_history.h5").unlink(missing_ok=True)
+            if "summary" in items:
+                write_json(stage / "summary.json", summary)
+        except BaseException as exc:
+            failure = exc
+    # The other ranks wait here for rank 0's agent stage; they learn of its failure too.
+    summary = comm.bcast(summary if failure is None else None, root=0)
+    if failure is not None:
+        raise failure
+    if summary is None:
+        raise SystemExit(1)  # rank 0 failed and reports the error itself
+    return summary
+
+
+def _agent_stage(scene: dict, stage: Path, fe_summary: dict, items: set, progress: bool) -> dict:
+    import ab_models
+    import coupling
+
+    g = scene["geometry"]
+    a = scene["agents"]
+    c = scene["coupling"]
+    history = coupling.read_fe_history(stage / "fe_history.h5")
+    t0 = time.perf_counter()
+
+    points, seed_info = seed_agents(scene, history)
+    field = ab_models.ForceField(bond_coefficients(scene), B=a["repulsion_b_mpa"],
+                                 rest_length=a["rest_length"])
+    tissue = ab_models.make_tissue(points, np.full(len(points), a["radius_mm"]),
+                                   cutoff=a["bond_cutoff"], rest_length=a["rest_length"])
+    pre = None
+    if a["equilibrate_seeded"]:
+        pre = ab_models.equilibrate(tissue, field, tol=c["equilibrium_tol"],
+                                    max_iterations=c["max_iterations"], progress=progress)
+        tissue.reference[:] = tissue.positions
+    operator = coupling.interpolation_operator(history.nodes, history.cells, tissue.reference,
+                                               snap_distance=a["radius_mm"])
+    drive = coupling.drive_tissue(
+        tissue, field, history, operator, ends=scene["loading"]["ends"],
+        inner_radius=g["inner_radius_mm"], length=g["length_mm"],
+        lumen_depth=c["lumen_depth_mm"] or None, substeps=c["substeps"],
+        relax_iterations=c["relax_iterations"], tol=c["equilibrium_tol"],
+        max_iterations=c["max_iterations"], progress=progress)
+
+    # Radii: the AB surfaces against the FE ones at the same material points.
+    final_fe = tissue.reference + operator @ history.displacement[-1]
+    r_fe = np.hypot(final_fe[:, 1], final_fe[:, 2])
+    r_ab = np.hypot(tissue.positions[:, 1], tissue.positions[:, 2])
+    r_ref = np.hypot(tissue.reference[:, 1], tissue.reference[:, 2])
+    depth = 2 * a["radius_mm"]
+    fe_inner = float(history.inner_radius[-1])
+    fe_outer = float(history.outer_radius[-1])
+    radii = {
+        "fe_inner": fe_inner, "fe_outer": fe_outer,
+        "ab_inner": _surface_radius(r_ab, r_fe, fe_inner, r_ref < g["inner_radius_mm"] + depth),
+        "ab_outer": _surface_radius(r_ab, r_fe, fe_outer, r_ref > g["outer_radius_mm"] - depth),
+    }
+    ab_wall = time.perf_counter() - t0
+
+    summary = {
+        "scene": scene.get("name", "unnamed"),
+        "package_version": __version__,
+        "geometry": {"length_mm": g["length_mm"], "inner_radius_mm": g["inner_radius_mm"],
+                     "outer_radius_mm": g["outer_radius_mm"], "sector": g["sector"]},
+        "material": fe_summary["material"],
+        "fe": fe_summary["fe"],
+        "ab": {"agents": int(tissue.n_agents), "bonds": int(tissue.n_bonds),
+               "inner_radius_mm": radii["ab_inner"], "outer_radius_mm": radii["ab_outer"],
+               "wall_s": ab_wall, **seed_info,
+               "bond_coefficients_mpa": [float(v) for v in bond_coefficients(scene)],
+               "pre_equilibration": _report_dict(pre), "drive": _report_dict(drive)},
+    }
+
+    if items & {"virial", "bins", "table", "heatmaps", "agents_vtp"}:
+        ta = time.perf_counter()
+        volume = None
+        if scene["analysis"]["stress_volume"] == "tissue":
+            volume = _deformed_wall_volume(history, scene) / tissue.n_agents
+        virial = ab_models.tissue_virial_stress(tissue, field, volume=volume)
+        ab_cyl = cylindrical_components(tissue.positions, virial)
+        fe_cyl = np.asarray(history.cell_stress_cylindrical)
+        fe_pts = np.asarray(history.cell_centre_deformed)
+        deformed_nodes = history.nodes + history.displacement[-1]
+        r_nodes = np.hypot(deformed_nodes[:, 1], deformed_nodes[:, 2])
+        grid = BinGrid.covering((deformed_nodes[:, 0].min(), deformed_nodes[:, 0].max()),
+                                (r_nodes.min(), r_nodes.max()), scene["analysis"]["bin_mm"])
+        fe_mean, fe_count = grid.average(fe_pts, fe_cyl)
+        ab_mean, ab_count = grid.average(tissue.positions, ab_cyl)
+        stress = compare_bins(fe_mean, ab_mean, fe_count, ab_count,
+                              scene["analysis"]["min_bin_count"])
+        summary["stress"] = stress
+        summary["ab"]["stress_volume"] = scene["analysis"]["stress_volume"]
+        ends = scene["loading"]["ends"]
+        if "bins" in items:
+            write_bins_csv(stage / "bins.csv", grid, fe_mean, fe_count, ab_mean, ab_count)
+        if "table" in items:
+            write_text(stage / "table.md", table_markdown(stress, radii, ends))
+        if "heatmaps" in items:
+            write_heatmaps(stage / "heatmaps.png", grid, fe_mean, ab_mean,
+                           f"Binned intramural stress (MPa), {scene.get('name')}, ends {ends}")
+        if "agents_vtp" in items:
+            data = {f"{n}_stress_mpa": ab_cyl[:, k] for k, n in enumerate(COMPONENTS)}
+            data["pressure_mpa"] = ab_models.virial_pressure(virial)
+            data["displacement_mm"] = tissue.positions - tissue.reference
+            ab_models.write_vtp(stage / "agents.vtp", tissue, data)
+        summary["analysis_wall_s"] = time.perf_counter() - ta
+    if "agents_h5" in items:
+        ab_models.save_tissue(stage / "agents.h5", tissue)
+    return summary
+
+
+def _deformed_wall_volume(history, scene: dict) -> float:
+    """Deformed wall volume (mm^3) from the FE surfaces' radii and the deformed length."""
+    deformed = history.nodes + history.displacement[-1]
+    length = float(deformed[:, 0].max() - deformed[:, 0].min())
+    v = math.pi * (history.outer_radius[-1] ** 2 - history.inner_radius[-1] ** 2) * length
+    return v / 4 if scene["geometry"]["sector"] == "quarter" else v
+
+
+def _report_dict(report) -> dict | None:
+    if report is None:
+        return None
+    if isinstance(report, dict):
+        return {k: v for k, v in report.items() if isinstance(v, (int, float, str, bool, list, dict))}
+    from dataclasses import asdict, is_dataclass
+    if is_dataclass(report):
+        return _report_dict(asdict(report))
+    return {"repr": repr(report)}

@@ -1,0 +1,301 @@
+"""Scenes: TOML files that say what a run models.
+
+`SCHEMA` is the single source of truth for every scene key: its default, type, unit,
+allowed range and meaning. A scene file sets some of these keys; `load_scene` fills the rest
+from the defaults, rejects unknown keys, wrong types and out-of-range values with a
+`SceneError` naming the key, and applies `--set section.key=value` overrides.
+The README's key table is generated from `SCHEMA` (`python -m multiscale.scene --markdown`).
+"""
+from __future__ import annotations
+
+import copy
+import math
+import sys
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Callable
+
+from .errors import SceneError
+
+OUTPUT_ITEMS = ("summary", "fe_history", "fe_xdmf", "agents_h5", "agents_vtp", "virial",
+                "bins", "table", "heatmaps")
+
+
+@dataclass(frozen=True)
+class Key:
+    default: Any
+    kind: type | tuple
+    unit: str
+    doc: str
+    check: Callable[[Any], bool] | None = None
+    rule: str = ""
+
+
+def _positive(v):
+    return v > 0
+
+
+def _nonneg(v):
+    return v >= 0
+
+
+def _choice(*options):
+    return (lambda v: v in options), "one of " + ", ".join(repr(o) for o in options)
+
+
+def _int_range(lo, hi):
+    return (lambda v: lo <= v <= hi), f"{lo} <= value <= {hi}"
+
+
+_ENDS = _choice("fixed", "free")
+_SECTOR = _choice("full", "quarter")
+_LINEAR = _choice("auto", "gamg", "mumps")
+_SEEDING = _choice("per_cell", "global")
+_REST = _choice("contact", "initial")
+_VOLUME = _choice("tissue", "sphere")
+
+SCHEMA: dict[str, dict[str, Key]] = {
+    "": {
+        "name": Key("unnamed", str, "-", "Scene name, copied into summary.json."),
+        "description": Key("", str, "-", "Free text."),
+    },
+    "geometry": {
+        "length_mm": Key(4.5, float, "mm", "Tube length along x.", _positive, "> 0"),
+        "inner_radius_mm": Key(1.26, float, "mm", "Reference lumen radius Ri.", _positive, "> 0"),
+        "outer_radius_mm": Key(2.32, float, "mm", "Reference outer radius Ro (> Ri).", _positive, "> 0"),
+        "sector": Key("full", str, "-", "'full' tube (periodic in theta, no seam) or 'quarter' "
+                      "(0 <= theta <= pi/2 with symmetry planes; agents mirrored).", *_SECTOR),
+    },
+    "mesh": {
+        "n_radial": Key(8, int, "-", "Hex layers through the wall.", *_int_range(1, 512)),
+        "n_circumferential": Key(64, int, "-", "Hexes around the full circumference (a quarter "
+                                 "sector uses a quarter of them; multiple of 4).", *_int_range(4, 4096)),
+        "n_axial": Key(36, int, "-", "Hexes along the length (even, so a node plane lies at "
+                       "mid-length).", *_int_range(2, 4096)),
+        "file": Key("", str, "-", "Hex mesh file read through meshio (.inp, .msh); overrides the "
+                    "structured tube when non-empty."),
+    },
+    "material": {
+        "model": Key("reduced_polynomial", str, "-", "Hyperelastic law: Abaqus-style reduced "
+                     "polynomial (neo-Hookean = one coefficient).", *_choice("reduced_polynomial")),
+        "calibration": Key("media_paper", str, "-", "Shipped calibration name "
+                           "(fe_models/data/NAME.json) or a path to a calibration JSON."),
+        "coefficients_mpa": Key([], list, "MPa", "C_i0, i = 1..N (N <= 6); non-empty overrides "
+                                "`calibration`.", lambda v: len(v) <= 6, "at most 6 numbers"),
+        "bulk_shear_ratio": Key(1000.0, float, "-", "kappa / mu with mu = 2 C10; D1 = 2/kappa.",
+                                _positive, "> 0"),
+    },
+    "loading": {
+        "pressure_kpa": Key(13.332, float, "kPa", "Lumen pressure at the end of the ramp "
+                            "(100 mmHg = 13.332 kPa).", _nonneg, ">= 0"),
+        "load_steps": Key(5, int, "-", "Equal load steps of the ramp (each recorded in the "
+                          "FE history).", *_int_range(1, 10000)),
+        "ends": Key("fixed", str, "-", "'fixed': ends held in their planes (u_x = 0); 'free': "
+                    "only rigid motion suppressed.", *_ENDS),
+        "max_cutbacks": Key(6, int, "-", "Step halvings allowed when Newton fails before the "
+                            "run stops with an error.", *_int_range(0, 30)),
+    },
+    "solver": {
+        "linear": Key("auto", str, "-", "Linear solver: 'auto', 'gamg' (CG + GAMG), 'mumps' (LU).",
+                      *_LINEAR),
+        "newton_rtol": Key(1e-9, float, "-", "Newton relative residual tolerance.", _positive, "> 0"),
+        "newton_atol": Key(1e-12, float, "N", "Newton absolute residual tolerance.", _positive, "> 0"),
+        "max_newton_iterations": Key(30, int, "-", "Newton iterations per step before cutback.",
+                                     *_int_range(1, 1000)),
+    },
+    "agents": {
+        "radius_mm": Key(0.015, float, "mm", "Agent (cell) radius; the paper's 0.015 mm gives "
+                         "~1.77M agents in its vessel.", _positive, "> 0"),
+        "min_distance_mm": Key(0.0, float, "mm", "Poisson-disc minimum distance; 0 derives it "
+                               "from the radius to reach the paper's agent density.", _nonneg, ">= 0"),
+        "seeding": Key("per_cell", str, "-", "'per_cell' (paper: each FE hex seeded on its own) "
+                       "or 'global' (one Poisson-disc sample of the wall).", *_SEEDING),
+        "bond_cutoff": Key(1.2, float, "-", "Bonds to neighbours with d < cutoff (R_i + R_j).",
+                           lambda v: v >= 1.0, ">= 1"),
+        "rest_length": Key("contact", str, "-", "Bond rest length: 'contact' (paper: R_i + R_j) "
+                           "or 'initial' (ISR3D: length at bonding).", *_REST),
+        "coefficients_mpa": Key([0.05, 0.0, 0.0, 0.0, 0.0, 180.0], list, "MPa",
+                                "Bond polynomial c_1..c_6 (>= 0; ISR3D media defaults).",
+                                lambda v: len(v) == 6 and all(c >= 0 for c in v),
+                                "six numbers >= 0"),
+        "calibration": Key("", str, "-", "Agent bond calibration JSON (from `multiscale calibrate "
+                           "agents`); non-empty overrides coefficients_mpa."),
+        "repulsion_b_mpa": Key(0.2, float, "MPa", "Elastic constant B of the Hertz repulsion.",
+                               _positive, "> 0"),
+        "seed": Key(0, int, "-", "Random seed of the seeding.", _nonneg, ">= 0"),
+        "equilibrate_seeded": Key(True, bool, "-", "Equilibrate the seeded tissue before driving "
+                                  "(closes per-cell gaps and overlaps)."),
+    },
+    "coupling": {
+        "substeps": Key(4, int, "-", "Sub-steps of each FE load step while agents follow "
+                        "their trajectories.", *_int_range(1, 1000)),
+        "relax_iterations": Key(50, int, "-", "Relaxation iterations after each sub-step.",
+                                *_int_range(0, 100000)),
+        "equilibrium_tol": Key(1e-3, float, "-", "Equilibrium when the largest residual force "
+                               "< tol x characteristic force.", _positive, "> 0"),
+        "max_iterations": Key(20000, int, "-", "Iteration limit of the final equilibration.",
+                              *_int_range(1, 10**8)),
+        "lumen_depth_mm": Key(0.0, float, "mm", "Agents within this depth of the lumen are fixed "
+                              "after driving; 0 means one agent diameter.", _nonneg, ">= 0"),
+    },
+    "analysis": {
+        "bin_mm": Key(0.32, float, "mm", "Edge of the square (x, r) bins (paper: 0.32 mm).",
+                      _positive, "> 0"),
+        "stress_volume": Key("tissue", str, "-", "Virial volume: 'tissue' (wall volume per agent, "
+                             "volume-consistent) or 'sphere' (paper eq. 4).", *_VOLUME),
+        "min_bin_count": Key(1, int, "-", "Bins with fewer points in either model are left out "
+                             "of the comparison.", *_int_range(1, 10**6)),
+    },
+    "output": {
+        "items": Key(list(OUTPUT_ITEMS[:3]) + ["agents_vtp", "bins", "table", "heatmaps"], list,
+                     "-", "What the run computes and writes: " + ", ".join(OUTPUT_ITEMS) + ".",
+                     lambda v: all(i in OUTPUT_ITEMS for i in v), "items from the list"),
+    },
+}
+
+
+def defaults() -> dict:
+    """The scene with every key at its default, as a nested dict."""
+    out: dict = {}
+    for section, keys in SCHEMA.items():
+        target = out if section == "" else out.setdefault(section, {})
+        for name, key in keys.items():
+            target[name] = copy.deepcopy(key.default)
+    return out
+
+
+def _coerce(where: str, key: Key, value):
+    kind = key.kind
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if kind is float:
+        if not isinstance(value, float) or not math.isfinite(value):
+            raise SceneError(f"scene key {where}: expected a finite number, got {value!r}")
+    elif kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SceneError(f"scene key {where}: expected an integer, got {value!r}")
+    elif kind is bool:
+        if not isinstance(value, bool):
+            raise SceneError(f"scene key {where}: expected true or false, got {value!r}")
+    elif kind is str:
+        if not isinstance(value, str):
+            raise SceneError(f"scene key {where}: expected a string, got {value!r}")
+    elif kind is list:
+        if not isinstance(value, list):
+            raise SceneError(f"scene key {where}: expected a list, got {value!r}")
+        if where.endswith("_mpa"):
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                       for v in value):
+                raise SceneError(f"scene key {where}: expected a list of finite numbers, got {value!r}")
+            value = [float(v) for v in value]
+    if key.check is not None and not key.check(value):
+        raise SceneError(f"scene key {where} = {value!r} is out of range: must be {key.rule}")
+    return value
+
+
+def _merge(scene: dict, data: dict, origin: str) -> None:
+    for name, value in data.items():
+        if isinstance(value, dict):
+            if name not in SCHEMA or name == "":
+                raise SceneError(f"{origin}: unknown scene section [{name}] "
+                                 f"(known: {', '.join(s for s in SCHEMA if s)})")
+            for key, v in value.items():
+                if key not in SCHEMA[name]:
+                    raise SceneError(f"{origin}: unknown scene key {name}.{key} "
+                                     f"(known in [{name}]: {', '.join(SCHEMA[name])})")
+                scene[name][key] = _coerce(f"{name}.{key}", SCHEMA[name][key], v)
+        else:
+            if name not in SCHEMA[""]:
+                raise SceneError(f"{origin}: unknown top-level scene key {name!r}")
+            scene[name] = _coerce(name, SCHEMA[""][name], value)
+
+
+def _cross_checks(scene: dict) -> None:
+    g = scene["geometry"]
+    if g["inner_radius_mm"] >= g["outer_radius_mm"]:
+        raise SceneError(f"geometry: inner_radius_mm = {g['inner_radius_mm']} must be smaller "
+                         f"than outer_radius_mm = {g['outer_radius_mm']}")
+    m = scene["mesh"]
+    if not m["file"]:
+        if m["n_circumferential"] % 4:
+            raise SceneError(f"mesh.n_circumferential = {m['n_circumferential']} must be a "
+                             "multiple of 4 (symmetry planes need node planes)")
+        if m["n_axial"] % 2:
+            raise SceneError(f"mesh.n_axial = {m['n_axial']} must be even (a node plane at "
+                             "mid-length holds the free-ends case)")
+    coeffs = scene["material"]["coefficients_mpa"]
+    if coeffs and coeffs[0] <= 0:
+        raise SceneError(f"material.coefficients_mpa: C10 = {coeffs[0]} must be > 0")
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """Parse one `section.key=value` override; the value is a TOML literal or a bare string."""
+    if "=" not in text:
+        raise SceneError(f"--set {text!r}: expected section.key=value")
+    path, raw = text.split("=", 1)
+    parts = path.strip().split(".")
+    if len(parts) == 1:
+        section, key = "", parts[0]
+    elif len(parts) == 2:
+        section, key = parts
+    else:
+        raise SceneError(f"--set {text!r}: expected section.key=value")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return section, key, value
+
+
+def builtin_scene_path(name: str) -> Path:
+    return Path(str(resources.files("multiscale") / "scenes" / f"{name}.toml"))
+
+
+def builtin_scenes() -> list[str]:
+    folder = resources.files("multiscale") / "scenes"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scene(path: str | Path | None = None, overrides: list[str] = ()) -> dict:
+    """Load a scene: a TOML path, a built-in scene name, or None for the default scene."""
+    scene = defaults()
+    if path is None:
+        path = builtin_scene_path("default")
+    path = Path(path)
+    if not path.exists() and path.suffix != ".toml" and builtin_scene_path(str(path)).exists():
+        path = builtin_scene_path(str(path))
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SceneError(f"scene file {path} not found (built-in scenes: "
+                         f"{', '.join(builtin_scenes())})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SceneError(f"scene file {path} cannot be read: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"scene file {path} is not valid TOML: {exc}") from None
+    _merge(scene, data, str(path))
+    for text in overrides:
+        section, key, value = parse_override(text)
+        _merge(scene, {section: {key: value}} if section else {key: value}, f"--set {text}")
+    _cross_checks(scene)
+    scene["_source"] = str(path)
+    return scene
+
+
+def markdown_table() -> str:
+    """Every scene key with unit, default and meaning, as a Markdown table."""
+    rows = ["| key | unit | default | allowed | meaning |", "|---|---|---|---|---|"]
+    for section, keys in SCHEMA.items():
+        for name, key in keys.items():
+            full = f"{section}.{name}" if section else name
+            default = key.default
+            shown = f"`{default!r}`" if not isinstance(default, str) else f"`\"{default}\"`"
+            rows.append(f"| `{full}` | {key.unit} | {shown} | {key.rule or '-'} | {key.doc} |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    if "--markdown" in sys.argv:
+        print(markdown_table())

@@ -1,0 +1,72 @@
+"""Scene loading: defaults, overrides, and one-line errors for bad keys, types and ranges."""
+import pytest
+
+from multiscale.errors import SceneError
+from multiscale.scene import SCHEMA, builtin_scenes, defaults, load_scene, markdown_table
+
+
+def write(tmp_path, text):
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    return p
+
+
+def test_default_scene_loads_and_fills_every_key():
+    scene = load_scene()
+    for section, keys in SCHEMA.items():
+        target = scene if section == "" else scene[section]
+        assert set(keys) <= set(target)
+    assert scene["loading"]["pressure_kpa"] == pytest.approx(13.332)
+
+
+def test_every_builtin_scene_is_valid():
+    names = builtin_scenes()
+    assert "default" in names
+    for name in names:
+        load_scene(name)
+
+
+def test_overrides_parse_toml_literals(tmp_path):
+    scene = load_scene(None, ["loading.ends=free", "mesh.n_axial=10", "agents.radius_mm=0.05",
+                              "output.items=['summary']"])
+    assert scene["loading"]["ends"] == "free"
+    assert scene["mesh"]["n_axial"] == 10
+    assert scene["agents"]["radius_mm"] == 0.05
+    assert scene["output"]["items"] == ["summary"]
+
+
+@pytest.mark.parametrize("text, match", [
+    ("[geometry]\nlenght_mm = 3.0\n", "unknown scene key geometry.lenght_mm"),
+    ("[geometri]\nlength_mm = 3.0\n", r"unknown scene section \[geometri\]"),
+    ("[mesh]\nn_radial = 2.5\n", "mesh.n_radial: expected an integer"),
+    ("[loading]\nends = 'clamped'\n", "loading.ends = 'clamped' is out of range"),
+    ("[geometry]\ninner_radius_mm = 3.0\n", "inner_radius_mm = 3.0 must be smaller"),
+    ("[geometry]\nlength_mm = -1.0\n", "geometry.length_mm = -1.0 is out of range"),
+    ("[agents]\ncoefficients_mpa = [0.05, -1, 0, 0, 0, 180]\n", "agents.coefficients_mpa"),
+    ("[material]\ncoefficients_mpa = [1, 2, 3, 4, 5, 6, 7]\n", "at most 6"),
+    ("[mesh]\nn_circumferential = 30\n", "multiple of 4"),
+    ("[output]\nitems = ['summary', 'movie']\n", "output.items"),
+    ("[loading\n", "not valid TOML"),
+])
+def test_bad_scenes_name_the_problem(tmp_path, text, match):
+    with pytest.raises(SceneError, match=match):
+        load_scene(write(tmp_path, text))
+
+
+def test_missing_scene_file_is_an_error(tmp_path):
+    with pytest.raises(SceneError, match="not found"):
+        load_scene(tmp_path / "nope.toml")
+
+
+def test_bad_override_is_an_error():
+    with pytest.raises(SceneError, match="unknown scene key loading.pressure"):
+        load_scene(None, ["loading.pressure=3"])
+    with pytest.raises(SceneError, match="expected section.key=value"):
+        load_scene(None, ["loading.ends"])
+
+
+def test_key_table_lists_every_key():
+    table = markdown_table()
+    n = sum(len(k) for k in SCHEMA.values())
+    assert table.count("\n| `") == n
+    assert defaults()["analysis"]["bin_mm"] == 0.32
