@@ -11,7 +11,7 @@ setup:
 	bash scripts/setup.sh
 
 run: setup
-	$(PY) -m multiscale run --out $(OUT) --overwrite
+	$(PY) -m multiscale.experiments.pressurization --ends both --scale default --out $(OUT) --overwrite
 
 test: setup
 	$(PY) -m pytest -q

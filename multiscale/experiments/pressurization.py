@@ -1,0 +1,107 @@
+"""The paper's pressurisation experiment (§2.4): both end conditions, one report.
+
+    python -m multiscale.experiments.pressurization --ends both --scale default --out DIR
+    mpirun --allow-run-as-root -n 2 .venv/bin/python -m multiscale.experiments.pressurization ...
+
+--scale picks the scene: `default` (the embedded default scene, a few minutes here),
+`paper` (the paper's full scale: 1.77M agents of radius 0.015 mm), `coarse` (the test scene),
+or a path to a scene TOML. Each case runs like `multiscale run` into DIR/fixed and DIR/free
+(staged, swapped in when complete); DIR/report.md puts both tables beside the paper's.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+SCALES = {"default": "default", "paper": "paper_{ends}", "coarse": "coarse"}
+
+
+def scene_for(scale: str, ends: str, overrides: list[str]):
+    from multiscale.scene import load_scene
+    name = SCALES.get(scale, scale).format(ends=ends)
+    return load_scene(name, [*overrides, f"loading.ends={ends}"])
+
+
+def run_case(scene: dict, out: Path, overwrite: bool, comm, progress: bool) -> dict:
+    import os
+
+    from multiscale import outdir
+    from multiscale.pipeline import run_scene
+
+    outdir.check_target(out, overwrite)
+    token = comm.bcast(str(os.getpid()) if comm.rank == 0 else None, root=0)
+    stage = outdir.staging_path(out, token)
+    if comm.rank == 0:
+        outdir.make_staging(out, token)
+    comm.barrier()
+    try:
+        summary = run_scene(scene, stage, comm=comm, progress=progress)
+    except BaseException:
+        if comm.rank == 0:
+            outdir.discard(stage)
+        raise
+    comm.barrier()
+    if comm.rank == 0:
+        outdir.commit(stage, out)
+    return summary
+
+
+def report_markdown(summaries: dict[str, dict], title: str) -> str:
+    from multiscale.report import table_markdown
+    lines = [f"# {title}", ""]
+    for ends, s in summaries.items():
+        radii = {"fe_inner": s["fe"]["inner_radius_mm"], "fe_outer": s["fe"]["outer_radius_mm"],
+                 "ab_inner": s["ab"]["inner_radius_mm"], "ab_outer": s["ab"]["outer_radius_mm"]}
+        if "stress" in s:
+            lines.append(table_markdown(s["stress"], radii, ends))
+        lines += [f"Agents {s['ab']['agents']:,}, bonds {s['ab']['bonds']:,}; FE {s['fe']['cells']} "
+                  f"cells, {s['fe']['dofs']} dofs, {s['fe']['newton_iterations']} Newton iterations; "
+                  f"wall time FE {s['fe']['wall_s']:.1f} s, AB {s['ab']['wall_s']:.1f} s, "
+                  f"total {s['wall_s']:.1f} s. Heatmaps: [{ends}/heatmaps.png]({ends}/heatmaps.png).",
+                  ""]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from mpi4py import MPI
+
+    from multiscale.atomic import write_json, write_text
+    from multiscale.cli import _input_errors, _numerical_errors
+
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--ends", choices=["fixed", "free", "both"], default="both")
+    p.add_argument("--scale", default="default", help="default | paper | coarse | SCENE.toml")
+    p.add_argument("--out", type=Path, default=Path("out/pressurization"))
+    p.add_argument("--set", dest="overrides", action="append", default=[])
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    comm = MPI.COMM_WORLD
+    cases = ["fixed", "free"] if args.ends == "both" else [args.ends]
+    summaries = {}
+    t0 = time.perf_counter()
+    try:
+        for ends in cases:
+            scene = scene_for(args.scale, ends, args.overrides)
+            summaries[ends] = run_case(scene, args.out / ends, args.overwrite, comm,
+                                       not args.no_progress)
+    except _input_errors() as exc:
+        print(f"pressurization: error: {exc}", file=sys.stderr)
+        return 2
+    except _numerical_errors() as exc:
+        print(f"pressurization: numerical error: {exc}", file=sys.stderr)
+        return 3
+    if comm.rank == 0:
+        title = f"Pressurisation to 100 mmHg, scale '{args.scale}'"
+        write_text(args.out / "report.md", report_markdown(summaries, title))
+        write_json(args.out / "summaries.json", {"cases": summaries,
+                                                 "wall_s": time.perf_counter() - t0})
+        print((args.out / "report.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
