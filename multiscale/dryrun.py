@@ -1,0 +1,86 @@
+"""`multiscale run --dry-run`: what a scene will model, and what it will cost, without running.
+
+Sizes are exact for the structured tube (cells, nodes, dofs) and estimates for the agents
+(the paper's density scaled by (0.015 mm / radius)^3, and the bonds per agent measured on
+seeded tissue). Times and memory come from the measured rates in `results/cost_model.json`
+(written by `python -m multiscale.experiments.benchmarks`) when that file exists, otherwise
+from `DEFAULT_RATES` below: the budgets of design §7, stated as such in the output.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .pipeline import expected_agents
+
+# Design §7 budgets, used only until a benchmark run writes results/cost_model.json.
+DEFAULT_RATES = {
+    "source": "design budgets (no results/cost_model.json yet)",
+    "bonds_per_agent": 6.5,
+    "fe_seconds_per_newton_per_dof": 1.5 / 64_000,
+    "newton_iterations_per_step": 4.0,
+    "ab_seconds_per_agent_iteration": 0.1 / 1.77e6,
+    "equilibration_iterations": 2000,
+    "bytes_per_agent": 600.0,
+    "bytes_per_dof": 6_000.0,
+}
+
+
+def _rates() -> dict:
+    path = Path(__file__).resolve().parent.parent / "results" / "cost_model.json"
+    rates = dict(DEFAULT_RATES)
+    if path.exists():
+        try:
+            rates.update(json.loads(path.read_text()))
+            rates["source"] = f"{path} ({rates.get('commit', '?')[:10]})"
+        except ValueError:
+            pass
+    return rates
+
+
+def fe_size(scene: dict) -> dict:
+    m, g = scene["mesh"], scene["geometry"]
+    if m["file"]:
+        return {"cells": None, "nodes": None, "dofs": None, "mesh": m["file"]}
+    nt = m["n_circumferential"] // 4 if g["sector"] == "quarter" else m["n_circumferential"]
+    ring_nodes = nt + 1 if g["sector"] == "quarter" else nt
+    cells = m["n_radial"] * nt * m["n_axial"]
+    nodes = (m["n_radial"] + 1) * ring_nodes * (m["n_axial"] + 1)
+    return {"cells": cells, "nodes": nodes, "dofs": 3 * nodes}
+
+
+def estimate(scene: dict) -> dict:
+    r = _rates()
+    fe = fe_size(scene)
+    agents = expected_agents(scene)
+    bonds = int(agents * r["bonds_per_agent"])
+    items = scene["output"]["items"]
+    steps = scene["loading"]["load_steps"]
+    fe_s = None
+    if fe["dofs"]:
+        fe_s = fe["dofs"] * r["fe_seconds_per_newton_per_dof"] * r["newton_iterations_per_step"] * steps
+    c = scene["coupling"]
+    iterations = (r["equilibration_iterations"] * (2 if scene["agents"]["equilibrate_seeded"] else 1)
+                  + steps * c["substeps"] * c["relax_iterations"])
+    ab_s = agents * r["ab_seconds_per_agent_iteration"] * iterations
+    mem = agents * r["bytes_per_agent"] + (fe["dofs"] or 0) * r["bytes_per_dof"]
+    return {"fe": fe, "agents": agents, "bonds": bonds, "load_steps": steps,
+            "outputs": items, "fe_seconds": fe_s, "ab_seconds": ab_s,
+            "memory_gib": mem / 2**30, "rates_from": r["source"]}
+
+
+def describe(scene: dict) -> str:
+    e = estimate(scene)
+    g, fe = scene["geometry"], e["fe"]
+    lines = [f"scene {scene.get('name')} ({scene.get('_source')})",
+             f"  geometry   L {g['length_mm']} mm, Ri {g['inner_radius_mm']} mm, "
+             f"Ro {g['outer_radius_mm']} mm, sector {g['sector']}",
+             f"  FE         {fe['cells']} hex cells, {fe['nodes']} nodes, {fe['dofs']} dofs, "
+             f"{e['load_steps']} load steps to {scene['loading']['pressure_kpa']} kPa, ends "
+             f"{scene['loading']['ends']}",
+             f"  agents     ~{e['agents']:,} of radius {scene['agents']['radius_mm']} mm, "
+             f"~{e['bonds']:,} bonds, seeding {scene['agents']['seeding']}",
+             f"  outputs    {', '.join(e['outputs'])}",
+             f"  estimate   FE ~{e['fe_seconds'] or 0:.0f} s, agents ~{e['ab_seconds']:.0f} s, "
+             f"peak memory ~{e['memory_gib']:.2f} GiB (rates: {e['rates_from']})"]
+    return "\n".join(lines)

@@ -1,0 +1,63 @@
+"""End to end on the coarse scene: FE -> seeding -> coupling -> analysis, files of design §6."""
+import json
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from multiscale.scene import load_scene
+
+
+@pytest.fixture(scope="module")
+def coarse_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "coarse"
+    res = subprocess.run([sys.executable, "-m", "multiscale", "run", "coarse", "--out", str(out),
+                          "--no-progress", "--set", "output.items=['summary','fe_history','bins',"
+                          "'table','heatmaps','agents_vtp']"],
+                         capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return out
+
+
+def test_run_writes_the_files_of_the_design(coarse_run):
+    for name in ["summary.json", "fe_history.h5", "bins.csv", "table.md", "heatmaps.png",
+                 "agents.vtp"]:
+        assert (coarse_run / name).is_file(), name
+    assert not (coarse_run / "fe.xdmf").exists()  # not asked for
+
+
+def test_summary_has_every_block(coarse_run):
+    s = json.loads((coarse_run / "summary.json").read_text())
+    for key in ["scene", "package_version", "geometry", "material", "fe", "ab", "stress", "wall_s"]:
+        assert key in s, key
+    for key in ["cells", "dofs", "load_steps", "newton_iterations", "inner_radius_mm",
+                "outer_radius_mm", "pressure_mpa", "ends", "wall_s"]:
+        assert key in s["fe"], key
+    for key in ["agents", "bonds", "inner_radius_mm", "outer_radius_mm", "wall_s"]:
+        assert key in s["ab"], key
+    for comp in ["circumferential", "radial", "axial"]:
+        for key in ["fe_mean_mpa", "ab_mean_mpa", "average_inaccuracy_pct", "robust_inaccuracy_pct"]:
+            assert np.isfinite(s["stress"][comp][key]), (comp, key)
+    scene = load_scene("coarse")
+    assert s["fe"]["cells"] == 2 * 16 * 6
+    # The lumen widens and the tube is in tension circumferentially in both models.
+    assert s["fe"]["inner_radius_mm"] > scene["geometry"]["inner_radius_mm"]
+    assert s["ab"]["inner_radius_mm"] > scene["geometry"]["inner_radius_mm"]
+    assert s["stress"]["circumferential"]["fe_mean_mpa"] > 0
+    assert s["stress"]["circumferential"]["ab_mean_mpa"] > 0
+    assert s["stress"]["radial"]["fe_mean_mpa"] < 0
+
+
+def test_history_file_layout(coarse_run):
+    with h5py.File(coarse_run / "fe_history.h5") as f:
+        nodes = f["/mesh/nodes"][...]
+        cells = f["/mesh/cells"][...]
+        load = f["/steps/load"][...]
+        disp = f["/steps/displacement"][...]
+        assert cells.shape[1] == 8 and cells.max() < len(nodes)
+        assert load[0] == 0 and load[-1] == pytest.approx(1.0)
+        assert disp.shape == (len(load), len(nodes), 3)
+        assert np.all(disp[0] == 0)
+        assert f["/cells/stress"].shape == (len(cells), 3, 3)
