@@ -1,0 +1,314 @@
+"""Tissue-level forces, virial stress and integrators (FIRE, overdamped, trajectory driving).
+
+Neighbour list: a merged CSR of bonds plus all non-bonded pairs within r_i + r_j + skin
+(skin = ``SKIN_FACTOR`` x the smallest radius), rebuilt when some agent has moved more than
+skin/2 since the last build (then no pair can have come into contact unseen).
+"""
+import hashlib
+import os
+import time
+from dataclasses import dataclass, asdict
+
+import numpy as np
+
+from . import integrate_kernels as ik
+from . import kernels
+from ._atomic import atomic_path
+from .errors import ABInputError, NumericalError
+from .forcefield import ForceField, characteristic_force, characteristic_stiffness
+from .interactions import _volume
+from .neighbours import merged_neighbour_list
+
+SKIN_FACTOR = 0.3
+COORDINATION = 12.0  # stiffness scale multiplier for step-size bounds
+
+
+class NeighbourList:
+    """Merged neighbour list (see module docstring) and the positions it was built at."""
+
+    def __init__(self, tissue, skin):
+        t = tissue
+        m = t.n_agents
+        L = t.n_layers
+        src = np.repeat(np.arange(m, dtype=np.int64), np.diff(t.bond_ptr))
+        bcoef = t.layer[src].astype(np.int64) * L + t.layer[t.bond_nbr].astype(np.int64)
+        self.ptr, self.nbr, self.rest, self.coef_row = merged_neighbour_list(
+            t.positions, t.radius, skin, t.bond_ptr, t.bond_nbr, t.bond_rest, bcoef)
+        self.x0 = t.positions.copy()
+        self.skin = skin
+        self.n_layers = L
+        self.builds = 1
+
+    @property
+    def n_entries(self):
+        return int(self.ptr[-1])
+
+
+def neighbour_list(tissue):
+    """The tissue's neighbour list, rebuilt if some agent moved more than skin/2."""
+    nl = tissue._nlist
+    if nl is None or nl.x0.shape != tissue.positions.shape:
+        nl = NeighbourList(tissue, SKIN_FACTOR * float(tissue.radius.min()))
+        tissue._nlist = nl
+        return nl
+    if ik.max_displacement2(tissue.positions, nl.x0) > (0.5 * nl.skin) ** 2:
+        builds = nl.builds
+        nl = NeighbourList(tissue, nl.skin)
+        nl.builds = builds + 1
+        tissue._nlist = nl
+    return nl
+
+
+def _check_field(field):
+    if not isinstance(field, ForceField):
+        raise ABInputError(f"expected an ab_models.ForceField, got {type(field).__name__}")
+
+
+def tissue_forces(tissue, field, out=None):
+    """Interaction forces (M,3) in N on every agent (all axes; masks are applied by the
+    integrators): Hertz repulsion between all overlapping agents plus bonds."""
+    _check_field(field)
+    nl = neighbour_list(tissue)
+    table = field.pair_table(nl.n_layers)
+    if out is None:
+        out = np.empty_like(tissue.positions)
+    kernels.forces_csr(tissue.positions, tissue.radius, nl.ptr, nl.nbr, nl.rest, nl.coef_row, table,
+                       field.B, field.contact_rest, out)
+    return out
+
+
+def tissue_virial_stress(tissue, field, volume=None):
+    """Per-agent virial stress (M,3,3) MPa, tension positive; volume None = sphere volume
+    4/3 pi R^3 (paper eq. 4), else a scalar or (M,) tissue volume per agent (mm^3)."""
+    _check_field(field)
+    nl = neighbour_list(tissue)
+    vol = _volume(volume, tissue.radius)
+    out = np.empty((tissue.n_agents, 3, 3))
+    kernels.virial_csr(tissue.positions, tissue.radius, nl.ptr, nl.nbr, nl.rest, nl.coef_row,
+                       field.pair_table(nl.n_layers), field.B, field.contact_rest, vol, out)
+    return out
+
+
+@dataclass
+class EquilibrationReport:
+    converged: bool
+    iterations: int
+    max_force_ratio: float
+    method: str
+    characteristic_force_n: float
+    neighbour_rebuilds: int = 0
+    resumed_from: int = 0
+    wall_s: float = 0.0
+
+    def as_dict(self):
+        return asdict(self)
+
+    def __getitem__(self, key):  # dict-style access
+        return getattr(self, key)
+
+
+def _fingerprint(tissue, field, method):
+    h = hashlib.sha1()
+    for a in (tissue.reference, tissue.mobile, tissue.radius, field.coefficients):
+        h.update(np.ascontiguousarray(a).tobytes())
+    h.update(f"{field.B}|{field.rest_length}|{method}".encode())
+    return h.hexdigest()
+
+
+def _save_checkpoint(path, tissue, state, fp):
+    import h5py
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            f.create_dataset("positions", data=tissue.positions)
+            f.create_dataset("velocity", data=state["v"])
+            for k in ("iteration", "dt", "alpha", "n_pos"):
+                f.attrs[k] = state[k]
+            f.attrs["fingerprint"] = fp
+
+
+def _load_checkpoint(path, tissue, fp):
+    import h5py
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("fingerprint") != fp:
+            raise ABInputError(f"checkpoint {path} belongs to another tissue/force field/method; "
+                               "delete it or pass another checkpoint path")
+        tissue.positions[...] = f["positions"][()]
+        state = {"v": f["velocity"][()]}
+        for k in ("iteration", "dt", "alpha", "n_pos"):
+            state[k] = f.attrs[k].item()
+    tissue.invalidate()
+    return state
+
+
+def _blowup_check(stats, fchar, it, method):
+    if not np.all(np.isfinite(stats)):
+        raise NumericalError(f"{method}: forces became NaN/inf at iteration {it} (coincident or exploding "
+                             "agents); use a smaller max_step, remove duplicate agents or reduce initial overlaps")
+    if stats[3] > (1e6 * fchar) ** 2:
+        raise NumericalError(f"{method}: force blow-up at iteration {it} (max force {np.sqrt(stats[3]):.3g} N "
+                             f"> 1e6 x characteristic force); use a smaller max_step or fewer initial overlaps")
+
+
+def equilibrate(tissue, field, tol=1e-3, max_iterations=20000, method="fire", progress=False,
+                checkpoint=None, checkpoint_every=1000, max_step=0.05, fire=None):
+    """Relax the mobile axes of the tissue until max_i |F_i| < tol x characteristic force.
+
+    method "fire" (FIRE 2.0, semi-implicit Euler, unit masses) or "overdamped" (steepest
+    descent dx = a F, a = min(a_stable, max_step R_min / max|F|)). Both bound the largest
+    displacement per step by ``max_step`` x R_min (ISR3D: 0.05 R). ``checkpoint``: path of
+    an HDF5 file written atomically every ``checkpoint_every`` iterations and read on
+    start (resume). Returns an :class:`EquilibrationReport` (converged, iterations,
+    max_force_ratio = max|F| / characteristic force). Raises NumericalError on NaN/blow-up."""
+    _check_field(field)
+    if method not in ("fire", "overdamped"):
+        raise ABInputError(f"equilibrate: method must be 'fire' or 'overdamped', got {method!r}")
+    if not (tol > 0 and max_step > 0 and max_iterations >= 0):
+        raise ABInputError("equilibrate: tol, max_step must be > 0 and max_iterations >= 0")
+    if not np.all(np.isfinite(tissue.positions)):
+        raise ABInputError("equilibrate: tissue positions contain NaN/inf; fix the input positions")
+    t0 = time.perf_counter()
+    fchar = characteristic_force(field, tissue.radius)
+    kchar = characteristic_stiffness(field, tissue.radius)
+    rmin = float(tissue.radius.min())
+    dmax = max_step * rmin
+    mobile = np.ascontiguousarray(tissue.mobile)
+    f = np.empty_like(tissue.positions)
+    # FIRE parameters (Guenole et al. 2020), time unit: 1/sqrt(z k_char) for unit masses
+    tchar = 1.0 / np.sqrt(COORDINATION * kchar)
+    p = dict(dt0=0.1 * tchar, dtmax=1.0 * tchar, dtmin=1e-3 * tchar, nmin=5, finc=1.1, fdec=0.5,
+             astart=0.1, falpha=0.99)
+    p.update(fire or {})
+    state = dict(v=np.zeros_like(tissue.positions), iteration=0, dt=p["dt0"], alpha=p["astart"], n_pos=0)
+    fp = _fingerprint(tissue, field, method) if checkpoint else None
+    resumed = 0
+    if checkpoint and os.path.exists(checkpoint):
+        state = _load_checkpoint(checkpoint, tissue, fp)
+        resumed = int(state["iteration"])
+    v = state["v"]
+    a_stab = 1.0 / (COORDINATION * kchar)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=max_iterations, initial=resumed, desc=f"equilibrate ({method})", unit="it")
+    it = int(state["iteration"])
+    ratio = np.inf
+    converged = False
+    try:
+        while True:
+            tissue_forces(tissue, field, out=f)
+            stats = ik.force_stats(f, v, mobile)
+            _blowup_check(stats, fchar, it, method)
+            fmax = np.sqrt(stats[3])
+            ratio = fmax / fchar
+            if ratio < tol:
+                converged = True
+                break
+            if it >= max_iterations:
+                break
+            if method == "overdamped":
+                a = min(a_stab, dmax / fmax)
+                ik.axpy_masked(tissue.positions, f, mobile, a)
+            else:
+                dt = state["dt"]
+                if stats[0] > 0:
+                    state["n_pos"] += 1
+                    if state["n_pos"] > p["nmin"]:
+                        state["dt"] = dt = min(dt * p["finc"], p["dtmax"])
+                        state["alpha"] *= p["falpha"]
+                else:
+                    state["n_pos"] = 0
+                    state["dt"] = dt = max(dt * p["fdec"], p["dtmin"])
+                    state["alpha"] = p["astart"]
+                    ik.axpy_masked(tissue.positions, v, mobile, -0.5 * dt)
+                    v[...] = 0.0
+                vv = ik.fire_velocity(v, f, mobile, dt)
+                ff = stats[1]
+                ratio_vf = np.sqrt(vv / ff) if ff > 0 else 0.0
+                vmax2 = ik.fire_mix(v, f, mobile, state["alpha"], ratio_vf)
+                step = dt * np.sqrt(vmax2)
+                if step > dmax:
+                    ik.scale_masked(v, mobile, dmax / step)
+                ik.axpy_masked(tissue.positions, v, mobile, dt)
+            it += 1
+            state["iteration"] = it
+            if bar is not None and it % 100 == 0:
+                bar.update(100)
+                bar.set_postfix(force_ratio=f"{ratio:.2e}")
+            if checkpoint and it % checkpoint_every == 0:
+                _save_checkpoint(checkpoint, tissue, state, fp)
+    finally:
+        if bar is not None:
+            bar.close()
+    if checkpoint:
+        _save_checkpoint(checkpoint, tissue, state, fp)
+    nl = tissue._nlist
+    return EquilibrationReport(converged=converged, iterations=it, max_force_ratio=float(ratio), method=method,
+                               characteristic_force_n=float(fchar), neighbour_rebuilds=nl.builds if nl else 0,
+                               resumed_from=resumed, wall_s=time.perf_counter() - t0)
+
+
+@dataclass
+class TrajectoryReport:
+    substeps: int
+    iterations: int
+    max_force_ratio: float
+    max_step_mm: float
+    wall_s: float
+
+    def as_dict(self):
+        return asdict(self)
+
+    def __getitem__(self, key):
+        return getattr(self, key)
+
+
+def overdamped_relax(tissue, field, iterations, max_step=0.05, tol=0.0, f=None):
+    """Up to ``iterations`` overdamped steps dx = a F on mobile axes with
+    a = min(a_stable, max_step R_min / max|F|), stopping early once max|F| < tol x F_char.
+    Returns (iterations done, final max|F| / F_char)."""
+    fchar = characteristic_force(field, tissue.radius)
+    a_stab = 1.0 / (COORDINATION * characteristic_stiffness(field, tissue.radius))
+    dmax = max_step * float(tissue.radius.min())
+    mobile = np.ascontiguousarray(tissue.mobile)
+    f = np.empty_like(tissue.positions) if f is None else f
+    zero = np.zeros((1, 3))
+    n = 0
+    while True:
+        tissue_forces(tissue, field, out=f)
+        stats = ik.force_stats(f, np.broadcast_to(zero, f.shape), mobile)
+        _blowup_check(stats, fchar, n, "overdamped")
+        fmax = np.sqrt(stats[3])
+        if fmax < tol * fchar or n >= iterations or fmax == 0:
+            return n, fmax / fchar
+        ik.axpy_masked(tissue.positions, f, mobile, min(a_stab, dmax / fmax))
+        n += 1
+
+
+def follow_trajectory(tissue, field, increment, substeps=4, relax_iterations=50, max_step=0.05, tol=0.0):
+    """Carry the agents along one FE load step while they interact (the coupling's driver).
+
+    Scheme (operator splitting of ISR3D's trajectory force): the prescribed displacement
+    increment (M,3) mm is split into ``substeps`` equal parts; for each part every agent
+    (mobile or not, all axes) is moved by increment/substeps, then up to
+    ``relax_iterations`` overdamped steps let the interaction forces act on the mobile
+    axes, each step moving no agent more than ``max_step`` x R_min (stopping early when
+    max|F| < tol x F_char). ``tissue.reference`` is not changed. Returns a
+    :class:`TrajectoryReport`."""
+    _check_field(field)
+    inc = np.ascontiguousarray(increment, dtype=np.float64)
+    if inc.shape != tissue.positions.shape:
+        raise ABInputError(f"follow_trajectory: increment must be ({tissue.n_agents},3) mm, got {inc.shape}")
+    if not np.all(np.isfinite(inc)):
+        raise ABInputError("follow_trajectory: increment contains NaN/inf")
+    if int(substeps) < 1 or int(relax_iterations) < 0:
+        raise ABInputError("follow_trajectory: substeps must be >= 1 and relax_iterations >= 0")
+    t0 = time.perf_counter()
+    f = np.empty_like(tissue.positions)
+    total = 0
+    ratio = np.nan
+    for _ in range(int(substeps)):
+        ik.add_all(tissue.positions, inc, 1.0 / int(substeps))
+        n, ratio = overdamped_relax(tissue, field, int(relax_iterations), max_step, tol, f)
+        total += n
+    return TrajectoryReport(substeps=int(substeps), iterations=total, max_force_ratio=float(ratio),
+                            max_step_mm=max_step * float(tissue.radius.min()), wall_s=time.perf_counter() - t0)

@@ -1,0 +1,96 @@
+"""Force-field parameters: bond coefficients per layer, Hertz constant B, rest-length mode."""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kernels
+from .errors import ABInputError
+
+REST_MODES = ("contact", "tissue", "initial")
+
+
+def validate_coefficients(coefficients, name="coefficients"):
+    """Bond coefficients c_1..c_6 (MPa) as a float64 array (6,) or (L,6) (or (K,6));
+    raises ABInputError unless finite and >= 0."""
+    c = np.asarray(coefficients, dtype=np.float64)
+    if c.ndim == 1:
+        if c.shape[0] > 6 or c.shape[0] == 0:
+            raise ABInputError(f"{name}: expected 1..6 bond coefficients c_1..c_6, got {c.shape[0]}")
+        c = np.concatenate([c, np.zeros(6 - c.shape[0])])
+    elif c.ndim != 2 or c.shape[1] != 6:
+        raise ABInputError(f"{name}: expected shape (6,) or (L,6), got {c.shape}")
+    if not np.all(np.isfinite(c)):
+        raise ABInputError(f"{name}: bond coefficients must be finite")
+    if np.any(c < 0):
+        raise ABInputError(f"{name}: bond coefficients c_k must be >= 0 (paper §2.2), got min {c.min():g}; "
+                           "make every c_k non-negative")
+    return c
+
+
+@dataclass
+class ForceField:
+    """Interaction parameters of the agent tissue.
+
+    * ``coefficients``: bond c_1..c_6 in MPa, shape (6,) for all layers or (L,6), one row
+      per layer id. A bond between layers a and b uses the element-wise mean
+      (c_a + c_b)/2 (symmetric, keeps c_k >= 0, equals c_a within a layer).
+    * ``B``: Hertz elastic constant of eq. 1, MPa (paper 0.2).
+    * ``rest_length``: "contact" (paper: every bond's rest length is r_i + r_j) or
+      "tissue" (alias "initial"): the per-bond rest length stored in ``Tissue.bond_rest``
+      (set by ``make_tissue``; ISR3D keeps each bond's initial length).
+    """
+    coefficients: np.ndarray
+    B: float = 0.2
+    rest_length: str = "contact"
+    _table_cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self):
+        self.coefficients = validate_coefficients(self.coefficients)
+        if self.coefficients.ndim == 1:
+            self.coefficients = self.coefficients[None, :]
+        if not (np.isfinite(self.B) and self.B > 0):
+            raise ABInputError(f"ForceField: B must be a positive number of MPa, got {self.B!r}")
+        self.B = float(self.B)
+        if self.rest_length not in REST_MODES:
+            raise ABInputError(f"ForceField: rest_length must be one of {REST_MODES}, got {self.rest_length!r}")
+
+    @property
+    def n_layers(self):
+        return self.coefficients.shape[0]
+
+    @property
+    def contact_rest(self):
+        """True if bonds use r_i + r_j as rest length."""
+        return self.rest_length == "contact"
+
+    def pair_table(self, n_layers):
+        """(n_layers^2, 6) coefficient table, row a*n_layers + b for a bond between layers
+        a and b. A single coefficient set applies to every layer."""
+        if n_layers not in self._table_cache:
+            c = self.coefficients
+            if c.shape[0] == 1:
+                c = np.repeat(c, n_layers, axis=0)
+            elif c.shape[0] < n_layers:
+                raise ABInputError(f"ForceField has {c.shape[0]} coefficient rows but the tissue has layer ids up to "
+                                   f"{n_layers - 1}; give one row per layer")
+            c = c[:n_layers]
+            t = 0.5 * (c[:, None, :] + c[None, :, :])
+            self._table_cache[n_layers] = np.ascontiguousarray(t.reshape(n_layers * n_layers, 6))
+        return self._table_cache[n_layers]
+
+
+def characteristic_force(field, radius):
+    """ISR3D's characteristic force (N): max(|Hertz repulsion at d = R|, |bond force at
+    d = 2.3 R|) for two agents of radius R (mm; scalar, or the max over an array), bond
+    rest length 2R, maximised over the layers' coefficient sets."""
+    r = float(np.max(radius))
+    if not r > 0:
+        raise ABInputError(f"characteristic_force: radius must be positive, got {r}")
+    fr = kernels.hertz_force(r, r, r, field.B)
+    fb = max(kernels.bond_force(2.3 * r, 2.0 * r, r, r, field.coefficients, k) for k in range(field.n_layers))
+    return max(abs(fr), abs(fb))
+
+
+def characteristic_stiffness(field, radius):
+    """A pair stiffness scale (N/mm): the characteristic force over the radius."""
+    return characteristic_force(field, radius) / float(np.min(radius))

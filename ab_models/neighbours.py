@@ -1,0 +1,153 @@
+"""Neighbour lists: a Numba cell list that finds all pairs closer than r_i + r_j + skin,
+merged with the bonds into one CSR list over both directions (see ``kernels``).
+
+Row i holds first the bonds of i (in the order of the bond CSR), then the non-bonded
+neighbours found by the cell list, in cell-scan order: deterministic for any thread count.
+"""
+import math
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True)
+def _bin_agents(pos, lower, h, dims):
+    """Counting sort of agents into cubic cells of size h: returns (cell of each agent,
+    cell start offsets (ncells+1,), agents sorted by cell)."""
+    m = pos.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    cell = np.empty(m, np.int64)
+    for i in range(m):
+        cx = min(max(int((pos[i, 0] - lower[0]) / h), 0), nx - 1)
+        cy = min(max(int((pos[i, 1] - lower[1]) / h), 0), ny - 1)
+        cz = min(max(int((pos[i, 2] - lower[2]) / h), 0), nz - 1)
+        cell[i] = (cx * ny + cy) * nz + cz
+    ncell = nx * ny * nz
+    start = np.zeros(ncell + 1, np.int64)
+    for i in range(m):
+        start[cell[i] + 1] += 1
+    for c in range(ncell):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    sorted_ = np.empty(m, np.int64)
+    for i in range(m):
+        c = cell[i]
+        sorted_[fill[c]] = i
+        fill[c] += 1
+    return cell, start, sorted_
+
+
+@njit(cache=True)
+def _is_bonded(i, j, bptr, bnbr):
+    for e in range(bptr[i], bptr[i + 1]):
+        if bnbr[e] == j:
+            return True
+    return False
+
+
+@njit(cache=True, parallel=True)
+def _scan(pos, rad, skin, cell, start, sorted_, dims, bptr, bnbr, counts, ptr, nbr, fill):
+    """Pass 1 (fill=False): count non-bonded neighbours of each agent into counts.
+    Pass 2 (fill=True): write them into nbr at ptr[i] + (bond count of i) + k."""
+    m = pos.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    for i in prange(m):
+        c = cell[i]
+        cz = c % nz
+        cy = (c // nz) % ny
+        cx = c // (ny * nz)
+        k = 0
+        base = 0
+        if fill:
+            base = ptr[i] + bptr[i + 1] - bptr[i]
+        xi = pos[i, 0]
+        yi = pos[i, 1]
+        zi = pos[i, 2]
+        ri = rad[i]
+        for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
+                for az in range(max(cz - 1, 0), min(cz + 2, nz)):
+                    cc = (ax * ny + ay) * nz + az
+                    for s in range(start[cc], start[cc + 1]):
+                        j = sorted_[s]
+                        if j == i:
+                            continue
+                        dx = pos[j, 0] - xi
+                        dy = pos[j, 1] - yi
+                        dz = pos[j, 2] - zi
+                        lim = ri + rad[j] + skin
+                        if dx * dx + dy * dy + dz * dz < lim * lim:
+                            if _is_bonded(i, j, bptr, bnbr):
+                                continue
+                            if fill:
+                                nbr[base + k] = j
+                            k += 1
+        if not fill:
+            counts[i] = k
+
+
+@njit(cache=True, parallel=True)
+def _copy_bonds(bptr, bnbr, brest, bcoef, ptr, nbr, rest, coef_row):
+    m = bptr.shape[0] - 1
+    for i in prange(m):
+        o = ptr[i]
+        for e in range(bptr[i], bptr[i + 1]):
+            nbr[o] = bnbr[e]
+            rest[o] = brest[e]
+            coef_row[o] = bcoef[e]
+            o += 1
+        for e in range(o, ptr[i + 1]):
+            rest[e] = 0.0
+            coef_row[e] = 0
+
+
+def merged_neighbour_list(pos, rad, skin, bptr, bnbr, brest, bcoef):
+    """Merge the bond CSR (bptr (M+1,), bnbr, brest mm, bcoef rows) with all non-bonded
+    pairs at d < r_i + r_j + skin. Returns (ptr, nbr, rest, coef_row); rest = 0 marks a
+    repulsion-only entry."""
+    m = pos.shape[0]
+    if m == 0:
+        return (np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64))
+    lo = pos.min(axis=0)
+    hi = pos.max(axis=0)
+    h = 2.0 * float(rad.max()) + skin
+    ext = np.maximum(hi - lo, h)
+    # keep the cell count bounded (a few per agent) for sparse or very elongated clouds
+    while np.prod(np.ceil(ext / h)) > 4 * m + 1000:
+        h *= 1.26
+    dims = np.maximum(np.ceil(ext / h).astype(np.int64), 1)
+    cell, start, sorted_ = _bin_agents(pos, lo, h, dims)
+    counts = np.zeros(m, np.int64)
+    dummy = np.zeros(1, np.int64)
+    _scan(pos, rad, skin, cell, start, sorted_, dims, bptr, bnbr, counts, dummy, dummy, False)
+    per_row = counts + np.diff(bptr)
+    ptr = np.zeros(m + 1, np.int64)
+    np.cumsum(per_row, out=ptr[1:])
+    nbr = np.empty(ptr[-1], np.int64)
+    rest = np.empty(ptr[-1], np.float64)
+    coef_row = np.empty(ptr[-1], np.int64)
+    _copy_bonds(bptr, bnbr, brest, bcoef, ptr, nbr, rest, coef_row)
+    _scan(pos, rad, skin, cell, start, sorted_, dims, bptr, bnbr, counts, ptr, nbr, True)
+    return ptr, nbr, rest, coef_row
+
+
+def pairs_to_csr(m, pairs, values):
+    """CSR over both directions from undirected pairs (K,2): returns (ptr (m+1,), nbr (2K,),
+    [v[order] for v in values]) with each value array (K,...) duplicated for both
+    directions; rows sorted by neighbour index."""
+    pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+    src = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    dst = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    order = np.lexsort((dst, src))
+    ptr = np.zeros(m + 1, np.int64)
+    np.cumsum(np.bincount(src, minlength=m), out=ptr[1:])
+    out = [np.concatenate([v, v])[order] for v in values]
+    return ptr, dst[order], out
+
+
+def csr_to_pairs(ptr, nbr):
+    """Undirected pairs (K,2), i < j, from a CSR over both directions."""
+    m = ptr.shape[0] - 1
+    src = np.repeat(np.arange(m, dtype=np.int64), np.diff(ptr))
+    keep = src < nbr
+    return np.stack([src[keep], nbr[keep]], axis=1)

@@ -1,0 +1,172 @@
+"""The agent tissue: structure of arrays, bonds in CSR, space-filling-curve order, I/O."""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._atomic import atomic_path
+from .bonds import build_bonds, check_positions, check_radii
+from .errors import ABInputError
+from .neighbours import csr_to_pairs, pairs_to_csr
+
+FORMAT_VERSION = 1
+
+
+@dataclass
+class Tissue:
+    """Agent state (structure of arrays, mm).
+
+    * positions (M,3) float64: current centres; reference (M,3): centres at creation.
+    * radius (M,) float64; layer (M,) int8 layer id (row of ForceField.coefficients).
+    * mobile (M,3) bool: False fixes that axis of that agent.
+    * bonds as CSR over both directions: bond_ptr (M+1,) int64, bond_nbr (2K,) int64,
+      bond_rest (2K,) float64 rest length (mm).
+    * order (M,) int64: tissue agent i is input point order[i] (space-filling-curve sort).
+    """
+    positions: np.ndarray
+    reference: np.ndarray
+    radius: np.ndarray
+    layer: np.ndarray
+    mobile: np.ndarray
+    bond_ptr: np.ndarray
+    bond_nbr: np.ndarray
+    bond_rest: np.ndarray
+    order: np.ndarray
+    _nlist: object = field(default=None, repr=False, compare=False)
+
+    @property
+    def n_agents(self):
+        return int(self.positions.shape[0])
+
+    @property
+    def n_bonds(self):
+        return int(self.bond_nbr.shape[0] // 2)
+
+    @property
+    def n_layers(self):
+        return int(self.layer.max()) + 1 if self.n_agents else 1
+
+    def bonds(self):
+        """(K,2) int64 bond pairs, i < j."""
+        return csr_to_pairs(self.bond_ptr, self.bond_nbr)
+
+    def bond_rest_pairs(self):
+        """Rest lengths (K,) mm in the order of ``bonds()``."""
+        m = self.n_agents
+        src = np.repeat(np.arange(m, dtype=np.int64), np.diff(self.bond_ptr))
+        return self.bond_rest[src < self.bond_nbr]
+
+    def invalidate(self):
+        """Drop the cached neighbour list (call after editing positions by hand)."""
+        self._nlist = None
+
+
+def morton_order(positions, cell):
+    """Permutation sorting points along a Morton (Z-order) curve of cubic cells of size
+    ``cell`` mm (21 bits per axis)."""
+    if positions.shape[0] == 0:
+        return np.zeros(0, np.int64)
+    q = np.floor((positions - positions.min(axis=0)) / cell).astype(np.uint64)
+    q = np.minimum(q, np.uint64(2 ** 21 - 1))
+
+    def spread(v):
+        v = v & np.uint64(0x1FFFFF)
+        v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+        v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+        v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+        v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+        v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
+        return v
+
+    code = spread(q[:, 0]) | (spread(q[:, 1]) << np.uint64(1)) | (spread(q[:, 2]) << np.uint64(2))
+    return np.argsort(code, kind="stable").astype(np.int64)
+
+
+def make_tissue(positions, radius, layer=None, cutoff=1.2, rest_length="contact", mobile=None):
+    """Build a tissue from agent centres.
+
+    positions (M,3) mm; radius scalar or (M,) mm; layer None (all 0) or (M,) ints;
+    cutoff: bonds to neighbours with d < cutoff (R_i + R_j); rest_length "contact"
+    (R_i + R_j, paper) or "initial" (the bond's length at creation, ISR3D); mobile None
+    (all free) or (M,3) bool. Agents are reordered along a Morton curve (``Tissue.order``)."""
+    p = check_positions(positions)
+    m = p.shape[0]
+    if m == 0:
+        raise ABInputError("make_tissue: no agents (empty domain?); seed a non-empty domain")
+    r = check_radii(radius, m, "radius")
+    if rest_length not in ("contact", "initial"):
+        raise ABInputError(f"make_tissue: rest_length must be 'contact' or 'initial', got {rest_length!r}")
+    lay = np.zeros(m, np.int8) if layer is None else np.asarray(layer)
+    if lay.shape != (m,) or (m and (lay.min() < 0 or lay.max() > 127)):
+        raise ABInputError(f"make_tissue: layer must be (M,) ids in 0..127, got shape {lay.shape}")
+    mob = np.ones((m, 3), bool) if mobile is None else np.asarray(mobile, bool)
+    if mob.shape != (m, 3):
+        raise ABInputError(f"make_tissue: mobile must be (M,3) bool, got {mob.shape}")
+    order = morton_order(p, 2.0 * float(np.mean(r)))
+    p = np.ascontiguousarray(p[order])
+    r = np.ascontiguousarray(r[order])
+    lay = np.ascontiguousarray(lay[order].astype(np.int8))
+    mob = np.ascontiguousarray(mob[order])
+    pairs = build_bonds(p, r, cutoff)
+    if rest_length == "contact":
+        rest = r[pairs[:, 0]] + r[pairs[:, 1]]
+    else:
+        rest = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
+        if len(rest) and rest.min() <= 0:
+            raise ABInputError("make_tissue: coincident agents (zero distance); remove duplicates")
+    ptr, nbr, (rest2,) = pairs_to_csr(m, pairs, [rest])
+    return Tissue(positions=p, reference=p.copy(), radius=r, layer=lay, mobile=mob, bond_ptr=ptr,
+                  bond_nbr=nbr, bond_rest=np.ascontiguousarray(rest2, np.float64), order=order)
+
+
+_FIELDS = ("positions", "reference", "radius", "layer", "mobile", "bond_ptr", "bond_nbr", "bond_rest", "order")
+
+
+def save_tissue(path, tissue, attrs=None):
+    """Write the tissue to HDF5 (atomically): one dataset per field under /tissue, units
+    in attributes; ``attrs`` extra file attributes (str/number)."""
+    import h5py
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            g = f.create_group("tissue")
+            for name in _FIELDS:
+                g.create_dataset(name, data=getattr(tissue, name))
+            g.attrs["length_unit"] = "mm"
+            f.attrs["format"] = "ab_models.tissue"
+            f.attrs["version"] = FORMAT_VERSION
+            for k, v in (attrs or {}).items():
+                f.attrs[k] = v
+
+
+def load_tissue(path):
+    """Read a tissue written by :func:`save_tissue`."""
+    import h5py
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise ABInputError(f"load_tissue: cannot open {path}: {exc}") from None
+    with f:
+        if f.attrs.get("format") != "ab_models.tissue":
+            raise ABInputError(f"load_tissue: {path} is not an ab_models tissue file")
+        g = f["tissue"]
+        data = {name: g[name][()] for name in _FIELDS}
+    return Tissue(**data)
+
+
+def write_vtp(path, tissue, point_data=None):
+    """Write agents as VTK PolyData (.vtp, atomically) with point data: radius, layer and
+    every entry of ``point_data`` (name -> (M,) or (M,3) array; (M,3,3) tensors are
+    flattened to 9 components)."""
+    import pyvista as pv
+    m = tissue.n_agents
+    poly = pv.PolyData(np.asarray(tissue.positions, np.float64))
+    poly.point_data["radius"] = tissue.radius
+    poly.point_data["layer"] = tissue.layer.astype(np.int32)
+    for name, value in (point_data or {}).items():
+        v = np.asarray(value)
+        if v.shape[0] != m:
+            raise ABInputError(f"write_vtp: point data {name!r} has {v.shape[0]} rows, expected {m}")
+        if v.dtype == bool:
+            v = v.astype(np.uint8)
+        poly.point_data[name] = v.reshape(m, -1) if v.ndim > 2 else v
+    with atomic_path(path) as tmp:
+        poly.save(str(tmp))

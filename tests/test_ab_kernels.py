@@ -1,0 +1,112 @@
+"""Kernel correctness: Numba vs NumPy reference, force = -dE/dx, Newton's third law,
+thread-count determinism, per-layer coefficient rule."""
+import numba
+import numpy as np
+import pytest
+
+import ab_models as ab
+from ab_models import reference as ref
+
+MEDIA = np.array([0.05, 0, 0, 0, 0, 180.0])
+
+
+def cluster(n=250, seed=3, box=0.12, r=0.015, spread=0.0):
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(0, box, (n, 3))
+    rad = r * (1 + spread * rng.uniform(-1, 1, n))
+    return p, rad
+
+
+@pytest.mark.parametrize("spread", [0.0, 0.3])
+def test_forces_match_numpy_reference(spread):
+    p, r = cluster(spread=spread)
+    b = ab.build_bonds(p, r, 1.3)
+    assert len(b) > 100
+    f = ab.interaction_forces(p, r, b, MEDIA)
+    f0 = ref.interaction_forces_np(p, r, b, MEDIA)
+    assert np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
+    # per-bond coefficients and explicit rest lengths
+    rng = np.random.default_rng(0)
+    cb = rng.uniform(0, 1, (len(b), 6)) * [0.1, 1, 1, 1, 10, 100]
+    rest = 0.9 * (r[b[:, 0]] + r[b[:, 1]])
+    f = ab.interaction_forces(p, r, b, cb, B=0.3, rest_length=rest)
+    f0 = ref.interaction_forces_np(p, r, b, cb, b=0.3, rest_length=rest)
+    assert np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
+
+
+def test_virial_matches_numpy_reference():
+    p, r = cluster(spread=0.2)
+    b = ab.build_bonds(p, r, 1.3)
+    for vol in (None, 2.5e-5):
+        s = ab.virial_stress(p, r, b, MEDIA, volume=vol)
+        s0 = ref.virial_stress_np(p, r, b, MEDIA, volume=vol)
+        assert np.abs(s - s0).max() <= 1e-12 * np.abs(s0).max()
+    assert np.allclose(ab.virial_pressure(s), -np.trace(s, axis1=1, axis2=2) / 3)
+
+
+def test_force_is_minus_energy_gradient():
+    p, r = cluster(n=60, box=0.06, spread=0.2, seed=5)
+    b = ab.build_bonds(p, r, 1.3)
+    rest = 0.95 * (r[b[:, 0]] + r[b[:, 1]])  # so that bonded pairs stretch and overlap
+    f = ab.interaction_forces(p, r, b, MEDIA, rest_length=rest)
+    h = 1e-7
+    rng = np.random.default_rng(1)
+    checked = 0
+    for i in rng.choice(len(p), 12, replace=False):
+        for a in range(3):
+            pp, pm = p.copy(), p.copy()
+            pp[i, a] += h
+            pm[i, a] -= h
+            g = (ref.total_energy_np(pp, r, b, MEDIA, rest_length=rest)
+                 - ref.total_energy_np(pm, r, b, MEDIA, rest_length=rest)) / (2 * h)
+            assert abs(-g - f[i, a]) <= 1e-6 * np.abs(f).max()
+            checked += abs(f[i, a]) > 1e-3 * np.abs(f).max()
+    assert checked > 10
+
+
+def test_newton_third_law_and_thread_determinism():
+    p, r = cluster(n=2000, box=0.25, spread=0.2)
+    t = ab.make_tissue(p, r, cutoff=1.3)
+    field = ab.ForceField(MEDIA)
+    nt = numba.get_num_threads()
+    numba.set_num_threads(1)
+    f1 = ab.tissue_forces(t, field).copy()
+    numba.set_num_threads(nt)
+    f2 = ab.tissue_forces(t, field)
+    assert np.array_equal(f1, f2)
+    assert np.abs(f1.sum(axis=0)).max() <= 1e-13 * np.abs(f1).max() * np.sqrt(len(p))
+
+
+def test_tissue_forces_layer_rule_and_order():
+    p, r = cluster(n=400, box=0.15)
+    layer = (p[:, 0] > 0.075).astype(np.int8)
+    coefs = np.array([MEDIA, [0.014, 0, 0, 0, 40, 175]])
+    t = ab.make_tissue(p, r, layer=layer, cutoff=1.2)
+    field = ab.ForceField(coefs)
+    f = ab.tissue_forces(t, field)
+    b = t.bonds()
+    cb = 0.5 * (coefs[t.layer[b[:, 0]]] + coefs[t.layer[b[:, 1]]])
+    f0 = ref.interaction_forces_np(t.positions, t.radius, b, cb)
+    assert np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
+    # tissue agent i is input point order[i]
+    assert np.array_equal(t.positions, p[t.order])
+    assert np.array_equal(np.sort(t.order), np.arange(len(p)))
+
+
+def test_initial_rest_length_gives_bond_free_start():
+    p, r = cluster(n=300, box=0.2)
+    t = ab.make_tissue(p, r, cutoff=1.2, rest_length="initial")
+    b = t.bonds()
+    d = np.linalg.norm(t.positions[b[:, 0]] - t.positions[b[:, 1]], axis=1)
+    assert np.allclose(t.bond_rest_pairs(), d)
+    f_tissue = ab.tissue_forces(t, ab.ForceField(MEDIA, rest_length="tissue"))
+    f_rep = ref.interaction_forces_np(t.positions, t.radius, np.zeros((0, 2), int), MEDIA)
+    assert np.abs(f_tissue - f_rep).max() <= 1e-12 * np.abs(f_rep).max()
+
+
+def test_characteristic_force_is_isr3d_definition():
+    r = 0.015
+    field = ab.ForceField(MEDIA)
+    fh = ref.hertz_force_np(r, r, r, 0.2)
+    fb = ref.bond_force_np(np.array([2.3 * r]), 2 * r, r, r, MEDIA)[0]
+    assert ab.characteristic_force(field, r) == pytest.approx(max(fh, fb), rel=1e-14)
