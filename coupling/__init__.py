@@ -5,6 +5,8 @@ trilinear interpolation operator W (agents × FE nodes), read the FE history fil
 the agents along their interpolated trajectories (paper §2.3). Never imports fe_models.
 """
 from .errors import CouplingError
+from .drive import DriveReport, drive_tissue
+from .fe_history import FEHistory, read_fe_history, write_fe_history
 from .interpolation import (TrilinearInterpolation, apply_operator, build_interpolation,
                             interpolation_operator)
 from .locate import CellLocator, locate, require_inside
@@ -20,4 +22,9 @@ __all__ = [
     "build_interpolation",
     "apply_operator",
     "TrilinearInterpolation",
+    "FEHistory",
+    "read_fe_history",
+    "write_fe_history",
+    "drive_tissue",
+    "DriveReport",
 ]

@@ -80,7 +80,8 @@ def _matrix(cells, cell, xi, n_nodes) -> sp.csr_matrix:
 
 def build_interpolation(nodes, cells, points, *, outside: str = "raise", snap_tolerance: float | None = None,
                         xi_tol: float = XI_TOL, orientation: str = "consistent",
-                        locator: CellLocator | None = None, what: str = "points") -> TrilinearInterpolation:
+                        locator: CellLocator | None = None, what: str = "points",
+                        snap_distance: float | None = None) -> TrilinearInterpolation:
     """Locate points (M,3) mm in the hex mesh (nodes (N,3) mm, cells (E,8) dolfinx order)
     and assemble W.
 
@@ -88,7 +89,12 @@ def build_interpolation(nodes, cells, points, *, outside: str = "raise", snap_to
     many and where), unless snap_tolerance (mm) is given, in which case points within that
     distance of a cell are first projected onto its nearest point. outside="snap" is the
     same with snap_tolerance required. A mesh and points that do not overlap always raise.
+    ``snap_distance`` is an alias of ``snap_tolerance``.
     """
+    if snap_distance is not None:
+        if snap_tolerance is not None and snap_tolerance != snap_distance:
+            raise CouplingError("give snap_tolerance or its alias snap_distance, not both")
+        snap_tolerance = snap_distance
     if outside not in OUTSIDE_POLICIES:
         raise CouplingError(f"outside must be one of {OUTSIDE_POLICIES}, got {outside!r}")
     if outside == "snap" and snap_tolerance is None:

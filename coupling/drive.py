@@ -1,0 +1,204 @@
+"""Driving an agent tissue by an FE displacement history (paper §2.3).
+
+For each FE load step s = 1..S−1 the agents move by their interpolated displacement
+increment ΔU_s = W·(U_s − U_{s−1}) while they interact (``ab_models.follow_trajectory``, the
+operator-split form of ISR3D's trajectory force). After the last step the lumen agents
+(reference radius within ``lumen_depth`` of the inner radius) are put exactly at their
+FE-interpolated final positions and fixed on all axes; with ``ends="fixed"`` the agents within
+one agent diameter of either end plane are put at their interpolated x and fixed axially;
+then the rest are equilibrated (``ab_models.equilibrate``).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from .errors import CouplingError
+from .fe_history import FEHistory
+from .interpolation import TrilinearInterpolation, apply_operator
+
+ENDS = ("free", "fixed")
+
+
+@dataclass
+class DriveReport:
+    """What driving did. Times in s, distances in mm.
+
+    steps: per FE load step {step, load, wall_s, iterations, max_force_ratio, max_deviation_mm};
+    max_deviation_mm: largest |agent − FE-interpolated position| over all steps while driving;
+    final_max_deviation_mm / final_rms_deviation_mm: after equilibration (all agents);
+    final_max_radial_deviation_mm: the same for r only; lumen_agents, end_agents: how many were
+    fixed; equilibration: the ab_models equilibration report as a dict."""
+
+    steps: list = field(default_factory=list)
+    max_deviation_mm: float = 0.0
+    final_max_deviation_mm: float = float("nan")
+    final_rms_deviation_mm: float = float("nan")
+    final_max_radial_deviation_mm: float = float("nan")
+    lumen_agents: int = 0
+    end_agents: int = 0
+    lumen_depth_mm: float = 0.0
+    equilibration: dict = field(default_factory=dict)
+    converged: bool = False
+    drive_wall_s: float = 0.0
+    equilibrate_wall_s: float = 0.0
+    wall_s: float = 0.0
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def __getitem__(self, key):
+        return getattr(self, key)
+
+
+def _report_as_dict(report) -> dict:
+    if report is None:
+        return {}
+    if hasattr(report, "as_dict"):
+        return dict(report.as_dict())
+    if isinstance(report, dict):
+        return dict(report)
+    return {k: getattr(report, k) for k in ("converged", "iterations", "max_force_ratio") if hasattr(report, k)}
+
+
+class _Applier:
+    """W·values for a csr_matrix or a TrilinearInterpolation, (N,3) → (M,3)."""
+
+    def __init__(self, operator):
+        if isinstance(operator, TrilinearInterpolation):
+            self.shape = operator.shape
+            self._interp = operator
+            self._W = operator.matrix
+        elif sp.issparse(operator):
+            self.shape = operator.shape
+            self._interp = None
+            self._W = operator.tocsr()
+        else:
+            raise CouplingError(f"operator must be a scipy.sparse matrix (coupling.interpolation_operator) or a "
+                                f"TrilinearInterpolation, got {type(operator).__name__}")
+        self._out = None
+
+    def __call__(self, values):
+        if self._interp is not None:
+            if self._out is None:
+                self._out = np.empty((self.shape[0], 3))
+            return self._interp.apply(values, out=self._out).copy()
+        return apply_operator(self._W, values)
+
+
+def _check_inputs(tissue, history, W: _Applier, ends, inner_radius, length, lumen_depth):
+    if ends not in ENDS:
+        raise CouplingError(f"ends must be one of {ENDS}, got {ends!r}")
+    if not isinstance(history, FEHistory):
+        raise CouplingError(f"history must be a coupling.FEHistory (coupling.read_fe_history), got {type(history).__name__}")
+    M = tissue.positions.shape[0]
+    N = history.nodes.shape[0]
+    if W.shape != (M, N):
+        raise CouplingError(f"operator has shape {W.shape}, expected ({M} agents, {N} FE nodes): build it on "
+                            "tissue.reference with the FE history's mesh")
+    if not (np.isfinite(inner_radius) and inner_radius >= 0):
+        raise CouplingError(f"inner_radius must be a non-negative radius in mm, got {inner_radius}")
+    if not (np.isfinite(length) and length > 0):
+        raise CouplingError(f"length must be a positive length in mm, got {length}")
+    if lumen_depth is not None and not (np.isfinite(lumen_depth) and lumen_depth > 0):
+        raise CouplingError(f"lumen_depth must be a positive depth in mm (or None for one agent diameter), got {lumen_depth}")
+    x_extent = np.ptp(history.nodes[:, 0])
+    if abs(x_extent - length) > 1e-6 * max(length, 1.0):
+        raise CouplingError(f"length {length} mm differs from the FE mesh's axial extent {x_extent:.6g} mm; "
+                            "pass the geometry of the FE history")
+    # The operator's rows must be the agents in tissue order: W·X_nodes reproduces tissue.reference
+    # (exactly for points inside a cell, within the snap distance for snapped points).
+    ref_from_w = W(history.nodes)
+    dev = np.linalg.norm(ref_from_w - tissue.reference, axis=1).max() if M else 0.0
+    if dev > float(np.min(tissue.radius)):
+        raise CouplingError(f"operator rows do not match tissue.reference (an agent is {dev:.3g} mm from where W puts it); "
+                            "build the operator on tissue.reference (the tissue's own agent order), not on the seeded points")
+
+
+def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str, inner_radius: float, length: float,
+                 lumen_depth: float | None = None, substeps: int = 4, relax_iterations: int = 50,
+                 tol: float = 1e-3, max_iterations: int = 20000, progress: bool = True,
+                 method: str = "fire") -> DriveReport:
+    """Drive ``tissue`` (ab_models.Tissue, changed in place) along the FE history (paper §2.3).
+
+    operator: W (M agents × N FE nodes) built on ``tissue.reference`` (a csr_matrix from
+    :func:`coupling.interpolation_operator` or a :class:`TrilinearInterpolation`).
+    ends: "free" or "fixed" (agents within one diameter of the end planes x = x_min and
+    x_min + length fixed axially at their interpolated x). inner_radius, length, lumen_depth
+    in mm (lumen_depth None: one agent diameter, 2·max radius). substeps, relax_iterations:
+    per load step, passed to ``ab_models.follow_trajectory``; tol, max_iterations, method:
+    the final ``ab_models.equilibrate``. Returns a :class:`DriveReport`.
+    """
+    import ab_models
+
+    t_start = time.perf_counter()
+    W = _Applier(operator)
+    _check_inputs(tissue, history, W, ends, inner_radius, length, lumen_depth)
+    diameter = 2.0 * float(np.max(tissue.radius))
+    depth = diameter if lumen_depth is None else float(lumen_depth)
+    report = DriveReport(lumen_depth_mm=depth)
+    disp = history.displacement
+    S = disp.shape[0]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=S - 1, desc="drive (FE load steps)", unit="step")
+    try:
+        for s in range(1, S):
+            t0 = time.perf_counter()
+            increment = W(disp[s] - disp[s - 1])
+            tr = ab_models.follow_trajectory(tissue, field, increment, substeps=substeps,
+                                             relax_iterations=relax_iterations)
+            target = tissue.reference + W(disp[s])
+            dev = float(np.linalg.norm(tissue.positions - target, axis=1).max()) if tissue.n_agents else 0.0
+            if not np.isfinite(dev):
+                raise ab_models.NumericalError(f"agent positions became NaN/inf at FE load step {s}; "
+                                               "use more substeps or relax_iterations, or check the force field")
+            report.max_deviation_mm = max(report.max_deviation_mm, dev)
+            tr_d = _report_as_dict(tr)
+            report.steps.append({"step": s, "load": float(history.load[s]), "wall_s": time.perf_counter() - t0,
+                                 "iterations": int(tr_d.get("iterations", 0)),
+                                 "max_force_ratio": float(tr_d.get("max_force_ratio", np.nan)),
+                                 "max_deviation_mm": dev})
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(deviation_mm=f"{dev:.2e}")
+    finally:
+        if bar is not None:
+            bar.close()
+    report.drive_wall_s = time.perf_counter() - t_start
+
+    final = tissue.reference + W(disp[-1])
+    r_ref = np.hypot(tissue.reference[:, 1], tissue.reference[:, 2])
+    lumen = r_ref <= inner_radius + depth
+    tissue.positions[lumen] = final[lumen]
+    tissue.mobile[lumen] = False
+    report.lumen_agents = int(lumen.sum())
+    if ends == "fixed":
+        x0 = float(history.nodes[:, 0].min())
+        xr = tissue.reference[:, 0]
+        end = (xr <= x0 + diameter) | (xr >= x0 + length - diameter)
+        tissue.positions[end, 0] = final[end, 0]
+        tissue.mobile[end, 0] = False
+        report.end_agents = int(end.sum())
+    tissue.invalidate()
+
+    t0 = time.perf_counter()
+    eq = ab_models.equilibrate(tissue, field, tol=tol, max_iterations=max_iterations, method=method,
+                               progress=progress)
+    report.equilibrate_wall_s = time.perf_counter() - t0
+    report.equilibration = {k: v for k, v in _report_as_dict(eq).items()
+                            if isinstance(v, (int, float, str, bool))}
+    report.converged = bool(report.equilibration.get("converged", False))
+    d = tissue.positions - final
+    if tissue.n_agents:
+        report.final_max_deviation_mm = float(np.linalg.norm(d, axis=1).max())
+        report.final_rms_deviation_mm = float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+        r_ab = np.hypot(tissue.positions[:, 1], tissue.positions[:, 2])
+        r_fe = np.hypot(final[:, 1], final[:, 2])
+        report.final_max_radial_deviation_mm = float(np.abs(r_ab - r_fe).max())
+    report.wall_s = time.perf_counter() - t_start
+    return report
