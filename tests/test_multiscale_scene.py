@@ -70,3 +70,9 @@ def test_key_table_lists_every_key():
     n = sum(len(k) for k in SCHEMA.values())
     assert table.count("\n| `") == n
     assert defaults()["analysis"]["bin_mm"] == 0.32
+
+
+def test_readme_key_table_is_current():
+    from pathlib import Path
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    assert markdown_table() in readme, "README scene-key table is stale: paste `multiscale keys`"
