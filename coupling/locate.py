@@ -82,7 +82,7 @@ class CellLocator:
                           self.n_bins, self.bin_ptr, self.bin_items, pts, self.xi_tol, cell, xi)
         return cell, xi
 
-    def snap(self, points, cell, xi, snap_tolerance: float, candidates: int = 27):
+    def snap(self, points, cell, xi, snap_tolerance: float, candidates: int = 8):
         """Project points with cell −1 onto the nearest cell when within snap_tolerance (mm).
 
         For every outside point the ``candidates`` cells with the nearest centres are tried;
@@ -125,7 +125,7 @@ class CellLocator:
         return cell, xi, dist
 
 
-def _closest_point(X: np.ndarray, P: np.ndarray, iterations: int = 30):
+def _closest_point(X: np.ndarray, P: np.ndarray, iterations: int = 20):
     """Closest point of trilinear cells to points. X (K,8,3), P (K,3) → (ξ (K,3) in [0,1]³, distance (K,))."""
     xi = np.full((P.shape[0], 3), 0.5)
     for _ in range(iterations):

@@ -1,0 +1,155 @@
+"""Benchmark of the coupling: locate + build W for agents in the paper's tube mesh
+(8 × 64 × 36 annular hexes, L 4.5 mm, radii 1.26–2.32 mm), and applying W to one load step.
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python -m multiscale.experiments.bench_coupling [--max-agents 1770000]
+
+Writes results/bench_coupling.json and results/bench_coupling.png. Points are uniform in the
+wall volume, sorted by cell (seeded agents are grouped by cell / space-filling curve; the
+random-order apply time is reported too). Timings are the best of ``--repeat`` runs after a
+warm-up (Numba compile excluded and reported separately).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+PAPER_AGENTS = 1_767_269
+
+
+def wall_points(n, rng, ri=1.26, ro=2.32, length=4.5):
+    r = np.sqrt(rng.uniform(ri ** 2, ro ** 2, n))
+    t = rng.uniform(0, 2 * np.pi, n)
+    return np.stack([rng.uniform(0, length, n), r * np.cos(t), r * np.sin(t)], axis=1)
+
+
+def best(f, repeat):
+    times = []
+    out = None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = f()
+        times.append(time.perf_counter() - t0)
+    return min(times), out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--max-agents", type=int, default=PAPER_AGENTS)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--out", default="results")
+    args = ap.parse_args(argv)
+
+    import numba
+    import coupling
+    from coupling.meshes import paper_tube_mesh
+
+    nodes, cells = paper_tube_mesh()
+    rng = np.random.default_rng(0)
+    # warm-up (Numba compile or cache load)
+    t0 = time.perf_counter()
+    warm = coupling.build_interpolation(nodes, cells, wall_points(1000, rng), snap_tolerance=0.015)
+    warm.apply(np.zeros((nodes.shape[0], 3)))
+    coupling.apply_operator(warm.matrix, np.zeros((nodes.shape[0], 3)))
+    compile_s = time.perf_counter() - t0
+
+    sizes = sorted({int(s) for s in np.geomspace(1e4, args.max_agents, 6)})
+    rows = []
+    U = rng.normal(scale=0.1, size=(nodes.shape[0], 3))
+    for M in sizes:
+        pts = wall_points(M, rng)
+        # points between the faceted walls and the true circles lie outside the mesh (sag
+        # 1.5 µm at Ri): snapped, as the pipeline does for agents
+        c0, _ = coupling.locate(nodes, cells, pts)
+        pts = pts[np.argsort(np.where(c0 < 0, cells.shape[0], c0), kind="stable")]
+        t_mesh, loc = best(lambda: coupling.CellLocator(nodes, cells), args.repeat)
+        t_locate, (cell, xi) = best(lambda: loc.locate(pts), args.repeat)
+        t_build, interp = best(lambda: coupling.build_interpolation(nodes, cells, pts, snap_tolerance=0.015),
+                               args.repeat)
+        out = np.empty((M, 3))
+        t_apply, _ = best(lambda: interp.apply(U, out=out), max(args.repeat, 10))
+        t_apply_rows8, _ = best(lambda: coupling.apply_operator(interp.matrix, U), max(args.repeat, 5))
+        t_scipy, ref = best(lambda: interp.matrix @ U, args.repeat)
+        perm = rng.permutation(M)
+        interp_r = coupling.TrilinearInterpolation(interp.matrix[perm], interp.cells, interp.cell[perm],
+                                                   np.ascontiguousarray(interp.xi[perm]), interp.snap_distance[perm])
+        t_apply_random, _ = best(lambda: interp_r.apply(U, out=out), max(args.repeat, 10))
+        err = float(np.abs(interp.apply(U) - ref).max())
+        rows.append({"agents": M, "outside_snapped": int((c0 < 0).sum()),
+                     "max_snap_distance_mm": float(interp.snap_distance.max()),
+                     "mesh_setup_s": t_mesh, "locate_s": t_locate, "locate_and_build_W_s": t_build,
+                     "apply_fast_ms": 1e3 * t_apply, "apply_fast_random_order_ms": 1e3 * t_apply_random,
+                     "apply_rows8_ms": 1e3 * t_apply_rows8, "apply_scipy_ms": 1e3 * t_scipy,
+                     "fast_vs_scipy_max_abs_diff": err})
+        print(json.dumps(rows[-1]))
+    Ms = np.array([r["agents"] for r in rows], float)
+    fit = {}
+    for key in ("locate_and_build_W_s", "apply_fast_ms", "apply_scipy_ms"):
+        y = np.array([r[key] for r in rows])
+        big = Ms >= 1e5
+        fit[key] = float(np.polyfit(np.log(Ms[big]), np.log(y[big]), 1)[0]) if big.sum() >= 2 else None
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    except Exception:
+        commit = "unknown"
+    last = rows[-1]
+    result = {
+        "benchmark": "bench_coupling",
+        "mesh": {"cells": int(cells.shape[0]), "nodes": int(nodes.shape[0]), "n_r": 8, "n_theta": 64, "n_x": 36,
+                 "length_mm": 4.5, "inner_radius_mm": 1.26, "outer_radius_mm": 2.32},
+        "machine": {"nproc": os.cpu_count(), "numba_threads": numba.get_num_threads(),
+                    "platform": platform.platform(), "python": platform.python_version(),
+                    "load_average": list(os.getloadavg())},
+        "commit": commit,
+        "numba_compile_or_cache_s": compile_s,
+        "rows": rows,
+        "fitted_exponent_M_ge_1e5": fit,
+        "budget": {"locate_and_build_W_s": 20.0, "apply_one_step_ms": 20.0,
+                   "at_agents": last["agents"],
+                   "locate_and_build_W_ok": last["locate_and_build_W_s"] <= 20.0,
+                   "apply_ok": last["apply_fast_ms"] <= 20.0},
+        "note": "other engineers share the 2 cores while this runs: timings are pessimistic",
+    }
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out_dir, suffix=".json.tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(result, f, indent=2)
+    os.replace(tmp, out_dir / "bench_coupling.json")
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    ax[0].loglog(Ms, [r["locate_and_build_W_s"] for r in rows], "o-", label="locate + build W")
+    ax[0].loglog(Ms, [r["locate_s"] for r in rows], "s--", label="locate only")
+    ax[0].axhline(20, color="k", lw=0.8, ls=":", label="budget 20 s")
+    ax[0].set_xlabel("agents M")
+    ax[0].set_ylabel("s")
+    ax[0].legend()
+    ax[1].loglog(Ms, [r["apply_fast_ms"] for r in rows], "o-", label="fast (cell, ξ), sorted")
+    ax[1].loglog(Ms, [r["apply_fast_random_order_ms"] for r in rows], "^-", label="fast, random order")
+    ax[1].loglog(Ms, [r["apply_rows8_ms"] for r in rows], "s-", label="Numba CSR 8/row")
+    ax[1].loglog(Ms, [r["apply_scipy_ms"] for r in rows], "d-", label="scipy W @ U")
+    ax[1].axhline(20, color="k", lw=0.8, ls=":", label="budget 20 ms")
+    ax[1].set_xlabel("agents M")
+    ax[1].set_ylabel("ms per load step (M×3)")
+    ax[1].legend(fontsize=8)
+    fig.suptitle(f"coupling on the paper tube mesh ({cells.shape[0]} hexes), {numba.get_num_threads()} threads")
+    fig.tight_layout()
+    fd, tmp = tempfile.mkstemp(dir=out_dir, suffix=".png.tmp")
+    os.close(fd)
+    fig.savefig(tmp, dpi=110, format="png")
+    os.replace(tmp, out_dir / "bench_coupling.png")
+    print(json.dumps({"fit": fit, "budget": result["budget"]}))
+
+
+if __name__ == "__main__":
+    main()
