@@ -40,4 +40,10 @@ PY
 if ! .venv/bin/python -c "import multiscale, pyvista" 2>/dev/null; then
     .venv/bin/python -m pip install -q --no-build-isolation -c "$constraints" -e ".[vtk]"
 fi
+# A PyPI h5py in the venv would shadow Debian's (built on dolfinx's HDF5) and crash after
+# `import dolfinx`; remove it if an earlier install brought one in.
+if [ -n "$(ls -d .venv/lib/python3*/site-packages/h5py-*.dist-info 2>/dev/null)" ]; then
+    .venv/bin/python -m pip uninstall -q -y h5py
+fi
+.venv/bin/python -c "import dolfinx, h5py, numpy; assert h5py.__file__.startswith('/usr/lib/'), h5py.__file__"
 .venv/bin/python -c "import numpy, dolfinx; print(f'setup: ok (dolfinx {dolfinx.__version__}, numpy {numpy.__version__})')"
