@@ -148,8 +148,11 @@ def _agent_stage(scene: dict, stage: Path, fe_summary: dict, items: set, progres
         pre = ab_models.equilibrate(tissue, field, tol=c["equilibrium_tol"],
                                     max_iterations=c["max_iterations"], progress=progress)
         tissue.reference[:] = tissue.positions
-    operator = coupling.interpolation_operator(history.nodes, history.cells, tissue.reference,
-                                               snap_distance=a["radius_mm"])
+    # Agents seeded in the true annulus lie up to a few um outside the faceted FE walls, and
+    # equilibration may push surface agents out by a fraction of a radius: both are snapped
+    # onto the nearest cell within one agent radius (coupling's documented policy).
+    operator = coupling.build_interpolation(history.nodes, history.cells, tissue.reference,
+                                            snap_tolerance=a["radius_mm"])
     drive = coupling.drive_tissue(
         tissue, field, history, operator, ends=scene["loading"]["ends"],
         inner_radius=g["inner_radius_mm"], length=g["length_mm"],
@@ -158,7 +161,7 @@ def _agent_stage(scene: dict, stage: Path, fe_summary: dict, items: set, progres
         max_iterations=c["max_iterations"], progress=progress)
 
     # Radii: the AB surfaces against the FE ones at the same material points.
-    final_fe = tissue.reference + operator @ history.displacement[-1]
+    final_fe = tissue.reference + operator.apply(history.displacement[-1])
     r_fe = np.hypot(final_fe[:, 1], final_fe[:, 2])
     r_ab = np.hypot(tissue.positions[:, 1], tissue.positions[:, 2])
     r_ref = np.hypot(tissue.reference[:, 1], tissue.reference[:, 2])
