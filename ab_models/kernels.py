@@ -55,14 +55,18 @@ def pair_force(d, ri, rj, rest, row, coef, b):
     return f
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=True)
 def forces_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, out):
     """Total interaction force on every agent, written into ``out`` (M,3) in N.
 
     pos (M,3) mm, rad (M,) mm; CSR arrays as in the module docstring; ``contact_rest``:
     if True a bonded entry uses rest length r_i + r_j instead of ``rest``. A zero distance
-    gives NaN (callers check)."""
+    gives NaN (callers check). Branch-free inner loop (eqs. 1 and 2 evaluated with
+    clamped overlap and strain, which give exactly zero outside their ranges)."""
     m = pos.shape[0]
+    c27 = 27.0 * PI * PI
+    c36 = 36.0 * PI
+    c3 = 3.0 * PI
     for i in prange(m):
         xi = pos[i, 0]
         yi = pos[i, 1]
@@ -78,12 +82,26 @@ def forces_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, out):
             dz = pos[j, 2] - zi
             d = math.sqrt(dx * dx + dy * dy + dz * dz)
             rj = rad[j]
+            s = ri + rj
+            # Hertz (eq. 1) with overlap clamped at 0
+            ov = max(s - d, 0.0)
+            reff = ri * rj / s
+            a = math.sqrt(reff * ov)
+            q = 4.0 * a - c3 * reff
+            fh = 8.0 * a * a * a * b * (16.0 * a * a - c36 * a * reff + c27 * reff * reff) / (3.0 * reff * q * q)
+            # bond (eq. 2) with strain clamped at 0; rest <= 0 marks a repulsion-only entry
             l0 = rest[e]
-            if l0 > 0.0 and contact_rest:
-                l0 = ri + rj
-            if d >= ri + rj and (l0 <= 0.0 or d <= l0):
-                continue
-            f = pair_force(d, ri, rj, l0, coef_row[e], coef, b) / d
+            bonded = l0 > 0.0
+            if contact_rest:
+                l0 = s
+            l0 = l0 if bonded else 1.0
+            st = max(d - l0, 0.0) / l0
+            row = coef_row[e]
+            p = coef[row, 5]
+            for k in range(4, -1, -1):
+                p = p * st + coef[row, k]
+            fb = s * s * p * st if bonded else 0.0
+            f = (fb - fh) / d
             fx += f * dx
             fy += f * dy
             fz += f * dz

@@ -1,0 +1,306 @@
+"""Bond calibration: virtual uniaxial tension of an equilibrated agent block, with c_1..c_6
+fitted by non-negative least squares so that the block's stress-stretch curve matches a
+target (the FE material's incompressible uniaxial Cauchy stress, or a CSV curve).
+
+Test (ISR3D's ``uniaxialStrainTest`` idea): a Poisson-disc block (lengths Lx, Ly, Lz mm)
+is bonded and equilibrated free. The agents within ``grip`` x R of the two x-faces form
+grips whose x-coordinate is prescribed (y, z free: lateral faces free). For each stretch
+lambda (1.0 .. 1.3) the block is stretched affinely along x from the previous state and
+equilibrated. Stress = boundary force / current cross-section: the force is the mean of
+the x-reactions on the two grips, the cross-section A = Ly Lz (s_y / s_y0)(s_z / s_z0),
+s = standard deviation of the y (z) coordinates of the agents between the grips.
+
+Fit: for a fixed configuration the grip reaction is linear in c_k, F = H + sum_k c_k G_k
+(H: repulsion alone, G_k: bond term k with c_k = 1), so c >= 0 follows from NNLS of
+G c = sigma_target A - H over the stretches; the block is re-equilibrated with the new
+c and the fit repeated until the RMS error stops improving.
+
+The volume-consistent virial of the same block (V_i = A L / M, L = distance between the
+grips' mean x) is reported beside the boundary stress; by the virial theorem they agree
+up to the grips' thickness over L.
+"""
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import nnls
+
+from ._atomic import write_text_atomic
+from .dynamics import equilibrate, tissue_forces, tissue_virial_stress
+from .errors import ABInputError, NumericalError
+from .forcefield import ForceField
+from .seeding import default_min_distance, seed_poisson_disc
+from .tissue import make_tissue
+
+DEFAULT_C10 = 0.035  # MPa, neo-Hookean placeholder target until fe_models ships media_paper.json
+MEDIA_JSON = Path(__file__).resolve().parents[1] / "fe_models" / "data" / "media_paper.json"
+
+
+def uniaxial_cauchy_stress(coefficients, stretch):
+    """Incompressible uniaxial Cauchy stress (MPa) of the reduced polynomial
+    W = sum_i C_i0 (I1 - 3)^i: sigma = 2 (lambda^2 - 1/lambda) dW/dI1, I1 = lambda^2 + 2/lambda."""
+    lam = np.asarray(stretch, np.float64)
+    c = np.asarray(coefficients, np.float64).ravel()
+    i1 = lam ** 2 + 2.0 / lam
+    dw = sum((i + 1) * ci * (i1 - 3.0) ** i for i, ci in enumerate(c))
+    return 2.0 * (lam ** 2 - 1.0 / lam) * dw
+
+
+def read_material_json(path):
+    """C_i0 (MPa) from a material JSON (keys tried: coefficients_mpa, C_i0, coefficients,
+    possibly nested under 'material' or 'media')."""
+    with open(path) as fh:
+        data = json.load(fh)
+    for node in (data, data.get("material", {}) if isinstance(data, dict) else {},
+                 data.get("media", {}) if isinstance(data, dict) else {}):
+        if isinstance(node, dict):
+            for key in ("coefficients_mpa", "C_i0", "C_i0_mpa", "coefficients"):
+                if key in node:
+                    c = np.asarray(node[key], float).ravel()
+                    if c.size and np.all(np.isfinite(c)):
+                        return c
+    raise ABInputError(f"{path}: no C_i0 coefficients found (expected key 'coefficients_mpa' or 'C_i0')")
+
+
+def read_curve_csv(path):
+    """Target curve (stretch, stress MPa) from a CSV with header 'stretch,stress_mpa'."""
+    try:
+        data = np.genfromtxt(path, delimiter=",", names=True)
+        lam, sig = np.atleast_1d(data["stretch"]), np.atleast_1d(data["stress_mpa"])
+    except (OSError, ValueError, KeyError) as exc:
+        raise ABInputError(f"{path}: expected a CSV with columns stretch,stress_mpa ({exc})") from None
+    if len(lam) < 2 or not np.all(np.isfinite(lam)) or not np.all(np.isfinite(sig)) or np.any(np.diff(lam) <= 0):
+        raise ABInputError(f"{path}: need >= 2 rows with increasing finite stretch and finite stress")
+    return lam, sig
+
+
+@dataclass
+class UniaxialBlock:
+    """An equilibrated agent block prepared for the uniaxial test."""
+    tissue: object
+    left: np.ndarray    # bool (M,) grip agents at x_min
+    right: np.ndarray   # bool (M,) grip agents at x_max
+    middle: np.ndarray  # bool (M,) agents between the grips
+    area0: float        # seeded cross-section Ly Lz (mm^2)
+    sy0: float
+    sz0: float
+    seeded: np.ndarray = field(repr=False, default=None)
+
+
+def make_block(size=(0.5, 0.3, 0.3), radius=0.015, min_distance=None, cutoff=1.5, seed=0, grip=2.0,
+               rest_length="contact"):
+    """Seed and bond a block [0, Lx] x [0, Ly] x [0, Lz] (mm) of agents of ``radius``;
+    grips are the agents within grip x radius of x = 0 and x = Lx."""
+    size = np.asarray(size, float)
+    d = default_min_distance(radius) if not min_distance else float(min_distance)
+    p = seed_poisson_disc(None, [0, 0, 0], size, d, seed=seed)
+    t = make_tissue(p, radius, cutoff=cutoff, rest_length="initial" if rest_length != "contact" else "contact")
+    x = t.positions[:, 0]
+    g = grip * radius
+    left = x < g
+    right = x > size[0] - g
+    middle = ~(left | right)
+    if left.sum() < 3 or right.sum() < 3 or middle.sum() < 10:
+        raise ABInputError("calibration: block too small for grips; make it longer or the agents smaller")
+    y, z = t.positions[middle, 1], t.positions[middle, 2]
+    return UniaxialBlock(t, left, right, middle, float(size[1] * size[2]), float(y.std()), float(z.std()),
+                         t.positions.copy())
+
+
+def _section(block):
+    pm = block.tissue.positions[block.middle]
+    return block.area0 * (pm[:, 1].std() / block.sy0) * (pm[:, 2].std() / block.sz0)
+
+
+def _reaction(block, f):
+    """Mean tensile grip reaction (N) from the agent forces f (M,3)."""
+    return 0.5 * (f[block.left, 0].sum() - f[block.right, 0].sum())
+
+
+def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=False):
+    """Stretch the block through ``stretches`` (first must be 1.0: free equilibration).
+    Returns dict with per-stretch boundary stress (MPa), force (N), area (mm^2), virial
+    stresses (sphere and volume-consistent, xx, MPa), and if ``basis`` the linear fit data
+    H (N) and G (S,6) N."""
+    t = block.tissue
+    t.positions[...] = block.seeded
+    t.invalidate()
+    t.mobile[...] = True
+    out = {k: [] for k in ("stretch", "stress_mpa", "force_n", "area_mm2", "virial_sphere_xx_mpa",
+                           "virial_volume_xx_mpa", "virial_bound_mpa", "iterations", "converged")}
+    H, G = [], []
+    xl = None
+    prev = 1.0
+    unit = [ForceField(np.eye(6)[k], B=field.B, rest_length=field.rest_length) for k in range(6)]
+    rep_only = ForceField(np.zeros(6), B=field.B, rest_length=field.rest_length)
+    for j, lam in enumerate(stretches):
+        if j == 0:
+            if abs(lam - 1.0) > 1e-12:
+                raise ABInputError("calibration: the stretch list must start at 1.0")
+            rep = equilibrate(t, field, tol=tol, max_iterations=max_iterations)
+            xl = t.positions[block.left, 0].mean()
+            t.mobile[block.left | block.right, 0] = False
+        else:
+            t.positions[:, 0] = xl + (lam / prev) * (t.positions[:, 0] - xl)
+            rep = equilibrate(t, field, tol=tol, max_iterations=max_iterations)
+        prev = lam
+        f = tissue_forces(t, field)
+        force = _reaction(block, f)
+        area = _section(block)
+        length = t.positions[block.right, 0].mean() - t.positions[block.left, 0].mean()
+        s_sph = tissue_virial_stress(t, field)[:, 0, 0].mean()
+        s_vol = tissue_virial_stress(t, field, volume=area * length / t.n_agents)[:, 0, 0].mean()
+        x = t.positions[:, 0]
+        grip_spread = max(np.ptp(x[block.left]), np.ptp(x[block.right]))
+        absreact = 0.5 * (np.abs(f[block.left, 0]).sum() + np.abs(f[block.right, 0]).sum())
+        for k, v in (("stretch", lam), ("stress_mpa", force / area), ("force_n", force), ("area_mm2", area),
+                     ("virial_sphere_xx_mpa", s_sph), ("virial_volume_xx_mpa", s_vol),
+                     ("virial_bound_mpa", grip_spread * absreact / (area * length)),
+                     ("iterations", rep.iterations), ("converged", rep.converged)):
+            out[k].append(float(v) if not isinstance(v, bool) else v)
+        if basis:
+            h = _reaction(block, tissue_forces(t, rep_only))
+            H.append(h)
+            G.append([_reaction(block, tissue_forces(t, u)) - h for u in unit])
+    if basis:
+        out["H"] = np.array(H)
+        out["G"] = np.array(G)
+    return out
+
+
+def calibrate(target_stretch, target_stress, size=(0.5, 0.3, 0.3), radius=0.015, min_distance=None,
+              cutoff=1.5, seed=0, B=0.2, rest_length="contact", initial=(0.05, 0, 0, 0, 0, 180.0),
+              stretches=None, max_fits=6, tol=1e-3, log=None):
+    """Fit bond coefficients c_1..c_6 >= 0 (MPa) so that the block's uniaxial curve matches
+    the target (arrays of stretch and Cauchy stress, MPa, interpolated linearly). Returns a
+    result dict (coefficients, curves, RMS error, history)."""
+    lam_t = np.asarray(target_stretch, float)
+    sig_t = np.asarray(target_stress, float)
+    if stretches is None:
+        stretches = np.linspace(1.0, min(1.3, lam_t.max()), 7)
+    stretches = np.asarray(stretches, float)
+    if stretches.min() < lam_t.min() - 1e-12 or stretches.max() > lam_t.max() + 1e-12:
+        raise ABInputError("calibration: the target curve must cover the stretch range of the test")
+    target = np.interp(stretches, lam_t, sig_t)
+    smax = float(np.abs(target).max())
+    if not smax > 0:
+        raise ABInputError("calibration: the target stress is zero everywhere")
+    block = make_block(size, radius, min_distance, cutoff, seed, rest_length=rest_length)
+    c = np.asarray(initial, float)
+    history = []
+    best = None
+    t0 = time.perf_counter()
+    for it in range(max_fits):
+        field = ForceField(c, B=B, rest_length=rest_length)
+        res = run_uniaxial(block, field, stretches, tol=tol, basis=True)
+        stress = np.asarray(res["stress_mpa"])
+        rms = float(np.sqrt(np.mean((stress - target) ** 2)))
+        history.append({"coefficients_mpa": c.tolist(), "rms_mpa": rms, "rms_pct_of_max": 100 * rms / smax})
+        if log:
+            log(f"fit {it}: c = {np.array2string(c, precision=4)}  RMS = {100 * rms / smax:.2f} % of max")
+        if best is None or rms < best[0]:
+            best = (rms, c.copy(), res)
+        if it > 0 and (rms > 0.98 * history[-2]["rms_mpa"] or rms < 1e-3 * smax):
+            break
+        area = np.asarray(res["area_mm2"])
+        rhs = target * area - res["H"]
+        scale = np.abs(res["G"]).max(axis=0)
+        scale[scale == 0] = 1.0
+        sol, _ = nnls(res["G"] / scale, rhs)
+        c = sol / scale
+    rms, c, res = best
+    return {"coefficients_mpa": c.tolist(), "B_mpa": B, "rest_length": rest_length,
+            "stretch": res["stretch"], "target_stress_mpa": target.tolist(), "block_stress_mpa": res["stress_mpa"],
+            "virial_volume_xx_mpa": res["virial_volume_xx_mpa"], "virial_sphere_xx_mpa": res["virial_sphere_xx_mpa"],
+            "virial_bound_mpa": res["virial_bound_mpa"], "area_mm2": res["area_mm2"], "force_n": res["force_n"],
+            "converged": res["converged"], "rms_error_mpa": rms, "rms_pct_of_max": 100 * rms / smax,
+            "target_max_mpa": smax, "history": history,
+            "block": {"size_mm": list(map(float, size)), "radius_mm": radius, "agents": block.tissue.n_agents,
+                      "bonds": block.tissue.n_bonds, "cutoff": cutoff, "seed": seed,
+                      "min_distance_mm": default_min_distance(radius) if not min_distance else min_distance},
+            "wall_s": time.perf_counter() - t0}
+
+
+def _git_head():
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).resolve().parents[1], timeout=10).stdout.strip()
+    except Exception:  # noqa: BLE001 - informational only
+        return ""
+
+
+def main(argv=None):
+    """CLI: ``multiscale calibrate agents [options]``; writes a JSON result atomically.
+    Returns the exit code (0 ok, 2 bad input, 3 numerical trouble)."""
+    ap = argparse.ArgumentParser(prog="multiscale calibrate agents",
+                                 description="Fit agent bond coefficients c_1..c_6 >= 0 to the FE material's "
+                                             "uniaxial curve by virtual tension of an agent block.")
+    ap.add_argument("--out", default="results/ab_calibration.json", help="output JSON path")
+    ap.add_argument("--material-json", default=None,
+                    help="FE material JSON with C_i0 (default: fe_models/data/media_paper.json if present)")
+    ap.add_argument("--coefficients", default=None, help="target C_i0 in MPa, comma separated (overrides JSON)")
+    ap.add_argument("--csv", default=None, help="target curve CSV with columns stretch,stress_mpa")
+    ap.add_argument("--radius", type=float, default=0.015, help="agent radius, mm")
+    ap.add_argument("--min-distance", type=float, default=0.0, help="Poisson-disc distance, mm (0: paper density)")
+    ap.add_argument("--block", type=float, nargs=3, default=(0.5, 0.3, 0.3), help="block size Lx Ly Lz, mm")
+    ap.add_argument("--cutoff", type=float, default=1.5,
+                    help="bond cutoff (x (R_i + R_j)); 1.2 leaves a near-isostatic, floppy network")
+    ap.add_argument("--b", type=float, default=0.2, help="Hertz constant B, MPa")
+    ap.add_argument("--rest-length", default="contact", choices=["contact", "initial"],
+                    help="bond rest length: contact (R_i + R_j, paper) or initial (ISR3D)")
+    ap.add_argument("--stretch-max", type=float, default=1.3)
+    ap.add_argument("--steps", type=int, default=7, help="number of stretch levels from 1.0")
+    ap.add_argument("--max-fits", type=int, default=6)
+    ap.add_argument("--tol", type=float, default=1e-3, help="equilibrium tolerance (x characteristic force)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    try:
+        if args.radius <= 0 or args.cutoff <= 0 or args.steps < 2 or args.stretch_max <= 1.0:
+            raise ABInputError("radius and cutoff must be > 0, steps >= 2, stretch-max > 1")
+        stretches = np.linspace(1.0, args.stretch_max, args.steps)
+        if args.csv:
+            lam_t, sig_t = read_curve_csv(args.csv)
+            source = {"csv": str(args.csv)}
+        else:
+            if args.coefficients:
+                cfe = np.array([float(v) for v in args.coefficients.split(",")])
+                source = {"C_i0_mpa": cfe.tolist()}
+            elif args.material_json or MEDIA_JSON.exists():
+                path = args.material_json or MEDIA_JSON
+                cfe = read_material_json(path)
+                source = {"material_json": str(path), "C_i0_mpa": cfe.tolist()}
+            else:
+                cfe = np.array([DEFAULT_C10])
+                source = {"C_i0_mpa": cfe.tolist(), "note": "default neo-Hookean target (no media_paper.json)"}
+            if np.any(~np.isfinite(cfe)):
+                raise ABInputError("target C_i0 must be finite")
+            lam_t = np.linspace(1.0, args.stretch_max, 61)
+            sig_t = uniaxial_cauchy_stress(cfe, lam_t)
+        res = calibrate(lam_t, sig_t, size=args.block, radius=args.radius, min_distance=args.min_distance or None,
+                        cutoff=args.cutoff, seed=args.seed, B=args.b,
+                        rest_length="contact" if args.rest_length == "contact" else "tissue",
+                        stretches=stretches, max_fits=args.max_fits, tol=args.tol,
+                        log=lambda s: print(s, file=sys.stderr))
+    except ABInputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except NumericalError as exc:
+        print(f"numerical error: {exc}", file=sys.stderr)
+        return 3
+    res["target"] = source
+    res["machine"] = {"nproc": os.cpu_count(), "commit": _git_head()}
+    write_text_atomic(args.out, json.dumps(res, indent=2))
+    print(f"c_1..c_6 = {np.array2string(np.array(res['coefficients_mpa']), precision=5)} MPa; "
+          f"RMS {res['rms_pct_of_max']:.2f} % of target max -> {args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
