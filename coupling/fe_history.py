@@ -115,7 +115,8 @@ def _check(history: FEHistory, path) -> None:
         raise CouplingError(f"{path}: /mesh/cells must hold integers, got {history.cells.dtype}")
     if E and (history.cells.min() < 0 or history.cells.max() >= N):
         raise CouplingError(f"{path}: /mesh/cells refers to node indices outside [0, {N})")
-    for name in ("nodes", "load", "displacement"):
+    for name in ("nodes", "load", "pressure_mpa", "displacement", "inner_radius_mm", "outer_radius_mm",
+                 "stress", "stress_cylindrical", "centre_deformed"):
         if not np.all(np.isfinite(getattr(history, name))):
             raise CouplingError(f"{path}: {_DATASETS[name]} holds NaN or infinite values")
     if history.load[0] != 0 or np.abs(history.displacement[0]).max() != 0:

@@ -63,7 +63,7 @@ def seed_agents(scene: dict, history) -> tuple[np.ndarray, dict]:
     a = scene["agents"]
     g = scene["geometry"]
     radius = a["radius_mm"]
-    min_distance = a["min_distance_mm"] or ab_models.paper_min_distance(radius)
+    min_distance = a["min_distance_mm"] or ab_models.default_min_distance(radius)
     nodes, cells = history.nodes, history.cells
     t0 = time.perf_counter()
     if a["seeding"] == "per_cell":

@@ -243,15 +243,12 @@ def test_nan_in_fe_history_file_is_a_clear_error(tmp_path, where):
         read_fe_history(path)
 
 
-@pytest.mark.xfail(strict=True, reason="read_fe_history checks only nodes, load and displacement for NaN: NaN in "
-                   "/cells/stress (and the radii) is read silently, and the pipeline's binning then drops the "
-                   "non-finite bins without a word")
 @pytest.mark.parametrize("where", ["stress", "stress_cylindrical", "inner_radius_mm"])
 def test_nan_in_fe_history_stress_or_radius_is_a_clear_error(tmp_path, where):
     nodes, cells = coarse_tube()
     h = _history(nodes, cells)
     arr = getattr(h, where)
-    arr.reshape(-1)[5] = np.nan
+    arr.reshape(-1)[-1] = np.nan
     path = tmp_path / "fe_history.h5"
     _write_raw(path, h)
     with pytest.raises(CouplingError, match="NaN"):
