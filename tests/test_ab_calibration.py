@@ -1,0 +1,46 @@
+"""Bond calibration: target curve, boundary stress vs volume-consistent virial, CLI errors."""
+import json
+
+import numpy as np
+
+from ab_models import calibration as cal
+from ab_models.forcefield import ForceField
+
+
+def test_uniaxial_target_neo_hookean_and_polynomial():
+    lam = np.linspace(1, 1.3, 7)
+    assert np.allclose(cal.uniaxial_cauchy_stress([0.035], lam), 2 * 0.035 * (lam ** 2 - 1 / lam), rtol=1e-14)
+    # two-term polynomial against a finite-difference dW/dI1
+    c = [0.02, 0.3]
+    i1 = lam ** 2 + 2 / lam
+    h = 1e-6
+    w = lambda x: c[0] * (x - 3) + c[1] * (x - 3) ** 2  # noqa: E731
+    dw = (w(i1 + h) - w(i1 - h)) / (2 * h)
+    assert np.allclose(cal.uniaxial_cauchy_stress(c, lam), 2 * (lam ** 2 - 1 / lam) * dw, rtol=1e-8, atol=1e-14)
+
+
+def test_boundary_stress_equals_volume_consistent_virial():
+    block = cal.make_block(size=(0.3, 0.16, 0.16), radius=0.015, cutoff=1.5, seed=1)
+    field = ForceField([0.1, 0, 0, 0, 0, 50.0])
+    res = cal.run_uniaxial(block, field, [1.0, 1.1, 1.2], tol=1e-4, basis=True)
+    assert all(res["converged"])
+    s = np.array(res["stress_mpa"])
+    v = np.array(res["virial_volume_xx_mpa"])
+    bound = np.array(res["virial_bound_mpa"])
+    assert s[2] > s[1] > 0
+    # virial theorem: they differ only by the grips' thickness over the length
+    assert np.all(np.abs(v - s)[1:] <= bound[1:] + 1e-9)
+    # the linear basis reproduces the reaction at fixed configuration
+    f = np.array(res["force_n"])
+    assert np.allclose(res["H"] + res["G"] @ field.coefficients[0], f, rtol=1e-9, atol=1e-12)
+
+
+def test_cli_bad_input_writes_nothing(tmp_path):
+    out = tmp_path / "c.json"
+    assert cal.main(["--out", str(out), "--radius", "-1"]) == 2
+    assert cal.main(["--out", str(out), "--csv", str(tmp_path / "missing.csv")]) == 2
+    assert not out.exists()
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"foo": 1}))
+    assert cal.main(["--out", str(out), "--material-json", str(bad)]) == 2
+    assert not out.exists()
