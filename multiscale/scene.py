@@ -112,7 +112,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                "from the radius to reach the paper's agent density.", _nonneg, ">= 0"),
         "seeding": Key("per_cell", str, "-", "'per_cell' (paper: each FE hex seeded on its own) "
                        "or 'global' (one Poisson-disc sample of the wall).", *_SEEDING),
-        "bond_cutoff": Key(1.2, float, "-", "Bonds to neighbours with d < cutoff (R_i + R_j).",
+        "bond_cutoff": Key(1.5, float, "-", "Bonds to neighbours with d < cutoff (R_i + R_j); 1.5 gives "
+                           "~11.5 bonds an agent (1.2 gives ~5.8, below rigidity).",
                            lambda v: v >= 1.0, ">= 1"),
         "rest_length": Key("contact", str, "-", "Bond rest length: 'contact' (paper: R_i + R_j) "
                            "or 'initial' (ISR3D: length at bonding).", *_REST),
