@@ -17,26 +17,25 @@ from ._atomic import atomic_path
 from .errors import ABInputError, NumericalError
 from .forcefield import ForceField, characteristic_force, characteristic_stiffness
 from .interactions import _volume
-from .neighbours import merged_neighbour_list
+from .neighbours import tissue_neighbour_list
 
 SKIN_FACTOR = 0.3
 COORDINATION = 12.0  # stiffness scale multiplier for step-size bounds
 
 
 class NeighbourList:
-    """Merged neighbour list (see module docstring) and the positions it was built at."""
+    """Tissue neighbour list (see ``neighbours.tissue_neighbour_list``): ptr (M+1,) int64,
+    nbr (E,) int32; row i = the bonds of i (bond-CSR order) then the non-bonded agents
+    within r_i + r_j + skin. x0: the positions it was built at."""
 
     def __init__(self, tissue, skin):
         t = tissue
-        m = t.n_agents
-        L = t.n_layers
-        src = np.repeat(np.arange(m, dtype=np.int64), np.diff(t.bond_ptr))
-        bcoef = t.layer[src].astype(np.int64) * L + t.layer[t.bond_nbr].astype(np.int64)
-        self.ptr, self.nbr, self.rest, self.coef_row = merged_neighbour_list(
-            t.positions, t.radius, skin, t.bond_ptr, t.bond_nbr, t.bond_rest, bcoef)
+        self.ptr, self.nbr, self.n_contact = tissue_neighbour_list(t.positions, t.radius, skin, t.bond_ptr,
+                                                                   t.bond_nbr)
         self.x0 = t.positions.copy()
         self.skin = skin
-        self.n_layers = L
+        self.n_layers = t.n_layers
+        self.uniform = bool(t.radius.min() == t.radius.max())
         self.builds = 1
 
     @property
@@ -44,19 +43,51 @@ class NeighbourList:
         return int(self.ptr[-1])
 
 
-def neighbour_list(tissue):
-    """The tissue's neighbour list, rebuilt if some agent moved more than skin/2."""
+def _new_list(tissue, old=None):
+    skin = SKIN_FACTOR * float(tissue.radius.min()) if old is None else old.skin
+    nl = NeighbourList(tissue, skin)
+    if old is not None:
+        nl.builds = old.builds + 1
+    tissue._nlist = nl
+    return nl
+
+
+def _current_list(tissue):
     nl = tissue._nlist
     if nl is None or nl.x0.shape != tissue.positions.shape:
-        nl = NeighbourList(tissue, SKIN_FACTOR * float(tissue.radius.min()))
-        tissue._nlist = nl
-        return nl
-    if ik.max_displacement2(tissue.positions, nl.x0) > (0.5 * nl.skin) ** 2:
-        builds = nl.builds
-        nl = NeighbourList(tissue, nl.skin)
-        nl.builds = builds + 1
-        tissue._nlist = nl
+        return _new_list(tissue)
     return nl
+
+
+def neighbour_list(tissue):
+    """The tissue's neighbour list, rebuilt if some agent moved more than skin/2."""
+    nl = _current_list(tissue)
+    if ik.max_displacement2(tissue.positions, nl.x0) > (0.5 * nl.skin) ** 2:
+        nl = _new_list(tissue, nl)
+    return nl
+
+
+
+def _kernel_call(tissue, field, nl, out, stats, v, mobile):
+    table = field.pair_table(nl.n_layers)
+    fast = nl.uniform and field.contact_rest and table.shape[0] == 1
+    kern = kernels.forces_nl_fast if fast else kernels.forces_nl
+    part = np.zeros((kernels.NCHUNK, 5))
+    kern(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest, tissue.layer, table,
+         int(nl.n_layers), field.B, field.contact_rest, nl.uniform, stats, v, mobile, nl.x0, out, part)
+    return part
+
+
+def forces_and_stats(tissue, field, out, v, mobile):
+    """Forces into ``out`` and (sum F.v, sum |F|^2, sum |v|^2, max |F_i|^2) over mobile
+    axes, in one pass over the neighbour list; the list's displacement check is fused in
+    (if some agent moved more than skin/2 the list is rebuilt and the forces recomputed)."""
+    nl = _current_list(tissue)
+    st = kernels.reduce_parts(_kernel_call(tissue, field, nl, out, True, v, mobile))
+    if not st[4] <= (0.5 * nl.skin) ** 2:
+        nl = _new_list(tissue, nl)
+        st = kernels.reduce_parts(_kernel_call(tissue, field, nl, out, True, v, mobile))
+    return st[:4]
 
 
 def _check_field(field):
@@ -69,11 +100,9 @@ def tissue_forces(tissue, field, out=None):
     integrators): Hertz repulsion between all overlapping agents plus bonds."""
     _check_field(field)
     nl = neighbour_list(tissue)
-    table = field.pair_table(nl.n_layers)
     if out is None:
         out = np.empty_like(tissue.positions)
-    kernels.forces_csr(tissue.positions, tissue.radius, nl.ptr, nl.nbr, nl.rest, nl.coef_row, table,
-                       field.B, field.contact_rest, out)
+    _kernel_call(tissue, field, nl, out, False, out, tissue.mobile)
     return out
 
 
@@ -84,8 +113,9 @@ def tissue_virial_stress(tissue, field, volume=None):
     nl = neighbour_list(tissue)
     vol = _volume(volume, tissue.radius)
     out = np.empty((tissue.n_agents, 3, 3))
-    kernels.virial_csr(tissue.positions, tissue.radius, nl.ptr, nl.nbr, nl.rest, nl.coef_row,
-                       field.pair_table(nl.n_layers), field.B, field.contact_rest, vol, out)
+    kernels.virial_nl(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest,
+                      tissue.layer, field.pair_table(nl.n_layers), int(nl.n_layers), field.B, field.contact_rest,
+                      vol, out)
     return out
 
 
@@ -195,8 +225,7 @@ def equilibrate(tissue, field, tol=1e-3, max_iterations=20000, method="fire", pr
     converged = False
     try:
         while True:
-            tissue_forces(tissue, field, out=f)
-            stats = ik.force_stats(f, v, mobile)
+            stats = forces_and_stats(tissue, field, f, v, mobile)
             _blowup_check(stats, fchar, it, method)
             fmax = np.sqrt(stats[3])
             ratio = fmax / fchar
@@ -210,7 +239,8 @@ def equilibrate(tissue, field, tol=1e-3, max_iterations=20000, method="fire", pr
                 ik.axpy_masked(tissue.positions, f, mobile, a)
             else:
                 dt = state["dt"]
-                if stats[0] > 0:
+                reset = not stats[0] > 0
+                if not reset:
                     state["n_pos"] += 1
                     if state["n_pos"] > p["nmin"]:
                         state["dt"] = dt = min(dt * p["finc"], p["dtmax"])
@@ -219,16 +249,13 @@ def equilibrate(tissue, field, tol=1e-3, max_iterations=20000, method="fire", pr
                     state["n_pos"] = 0
                     state["dt"] = dt = max(dt * p["fdec"], p["dtmin"])
                     state["alpha"] = p["astart"]
-                    ik.axpy_masked(tissue.positions, v, mobile, -0.5 * dt)
-                    v[...] = 0.0
-                vv = ik.fire_velocity(v, f, mobile, dt)
+                # |v + dt F|^2 from the fused sums (v = 0 after an uphill reset)
                 ff = stats[1]
-                ratio_vf = np.sqrt(vv / ff) if ff > 0 else 0.0
-                vmax2 = ik.fire_mix(v, f, mobile, state["alpha"], ratio_vf)
+                vv = dt * dt * ff if reset else stats[2] + 2.0 * dt * stats[0] + dt * dt * ff
+                ratio_vf = np.sqrt(max(vv, 0.0) / ff) if ff > 0 else 0.0
+                vmax2 = ik.fire_update(tissue.positions, v, f, mobile, dt, state["alpha"], ratio_vf, reset)
                 step = dt * np.sqrt(vmax2)
-                if step > dmax:
-                    ik.scale_masked(v, mobile, dmax / step)
-                ik.axpy_masked(tissue.positions, v, mobile, dt)
+                ik.fire_move(tissue.positions, v, mobile, dt, dmax / step if step > dmax else 1.0)
             it += 1
             state["iteration"] = it
             if bar is not None and it % 100 == 0:
@@ -271,11 +298,9 @@ def overdamped_relax(tissue, field, iterations, max_step=0.05, tol=0.0, f=None):
     dmax = max_step * float(tissue.radius.min())
     mobile = np.ascontiguousarray(tissue.mobile)
     f = np.empty_like(tissue.positions) if f is None else f
-    zero = np.zeros((1, 3))
     n = 0
     while True:
-        tissue_forces(tissue, field, out=f)
-        stats = ik.force_stats(f, np.broadcast_to(zero, f.shape), mobile)
+        stats = forces_and_stats(tissue, field, f, f, mobile)  # (F.v, |v|^2 unused)
         _blowup_check(stats, fchar, n, "overdamped")
         fmax = np.sqrt(stats[3])
         if fmax < tol * fchar or n >= iterations or fmax == 0:

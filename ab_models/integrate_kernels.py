@@ -142,3 +142,50 @@ def max_displacement2(x, x0):
         if not part[c] <= mx:
             mx = part[c]
     return mx
+
+
+@njit(cache=True, parallel=True)
+def fire_update(x, v, f, mobile, dt, alpha, ratio, reset):
+    """One fused FIRE velocity update on mobile axes (0 elsewhere): if ``reset``, first
+    x -= dt/2 v and v = 0 (uphill step); then v = (1 - alpha)(v + dt F) + alpha ratio F.
+    Returns max_i |v_i|^2 (chunked). ratio = |v + dt F| / |F| is computed by the caller
+    from the force kernel's sums (no separate pass)."""
+    m = f.shape[0]
+    part = np.zeros(NCHUNK)
+    size = (m + NCHUNK - 1) // NCHUNK
+    b = alpha * ratio
+    for c in prange(NCHUNK):
+        mx = 0.0
+        for i in range(c * size, min(m, (c + 1) * size)):
+            s = 0.0
+            for a in range(3):
+                if mobile[i, a]:
+                    va = v[i, a]
+                    if reset:
+                        x[i, a] -= 0.5 * dt * va
+                        va = 0.0
+                    va = (1.0 - alpha) * (va + dt * f[i, a]) + b * f[i, a]
+                    v[i, a] = va
+                    s += va * va
+                else:
+                    v[i, a] = 0.0
+            if not s <= mx:
+                mx = s
+        part[c] = mx
+    mx = 0.0
+    for c in range(NCHUNK):
+        if not part[c] <= mx:
+            mx = part[c]
+    return mx
+
+
+@njit(cache=True, parallel=True)
+def fire_move(x, v, mobile, dt, scale):
+    """v *= scale, x += dt v on mobile axes."""
+    m = x.shape[0]
+    for i in prange(m):
+        for k in range(3):
+            if mobile[i, k]:
+                va = v[i, k] * scale
+                v[i, k] = va
+                x[i, k] += dt * va

@@ -158,3 +158,313 @@ def virial_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, volume
         out[i, 2, 0] = sxz * v
         out[i, 1, 2] = syz * v
         out[i, 2, 1] = syz * v
+
+
+# ---------------------------------------------------------------------------------------
+# Tissue kernel (used by ab_models.dynamics). Neighbour list from
+# neighbours.tissue_neighbour_list: row i = ptr[i]:ptr[i+1] of nbr (int32); its first
+# bptr[i+1]-bptr[i] entries are the bonds of i in bond-CSR order (rest length
+# brest[bptr[i] + k]), the rest repel only. The coefficient row of a bond is
+# layer[i]*n_layers + layer[j] (not stored per entry). Fused with the integrators'
+# reductions (chunked, fixed order: independent of the thread count).
+#
+# fastmath: only flags that keep NaN/inf semantics (NaN from coincident agents must reach
+# the integrators' blow-up check): contraction to FMA, reassociation, reciprocal.
+
+NCHUNK = 64
+FASTMATH = {"contract", "reassoc", "arcp", "nsz"}
+C3PI = 3.0 * PI
+C36PI = 36.0 * PI
+C27PI2 = 27.0 * PI * PI
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def _hertz_over_d(d, s, reff, b):
+    """Hertz force (eq. 1, > 0 repulsive) divided by d, for d < s."""
+    a = math.sqrt(reff * (s - d))
+    q = 4.0 * a - C3PI * reff
+    return 8.0 * a * a * a * b * (16.0 * a * a - C36PI * a * reff + C27PI2 * reff * reff) / (3.0 * reff * q * q * d)
+
+
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
+def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, uniform,
+              stats, v, mobile, x0, out, part):
+    """Forces (N) into out (M,3). If ``stats``: part (NCHUNK,5) per chunk of agents gets
+    (sum F.v, sum |F|^2, sum |v|^2, max |F_i|^2 over mobile axes, max |x_i - x0_i|^2)."""
+    m = pos.shape[0]
+    size = (m + NCHUNK - 1) // NCHUNK
+    r0 = rad[0]
+    s0 = 2.0 * r0
+    reff0 = 0.5 * r0
+    for c in prange(NCHUNK):
+        p_fv = 0.0
+        p_ff = 0.0
+        p_vv = 0.0
+        p_fm = 0.0
+        p_dx = 0.0
+        for i in range(c * size, min(m, (c + 1) * size)):
+            xi = pos[i, 0]
+            yi = pos[i, 1]
+            zi = pos[i, 2]
+            ri = rad[i]
+            li = layer[i] * nlay
+            e0 = ptr[i]
+            nb = bptr[i + 1] - bptr[i]
+            boff = bptr[i] - e0
+            fx = 0.0
+            fy = 0.0
+            fz = 0.0
+            for e in range(e0, e0 + nb):
+                j = nbr[e]
+                dx = pos[j, 0] - xi
+                dy = pos[j, 1] - yi
+                dz = pos[j, 2] - zi
+                d = math.sqrt(dx * dx + dy * dy + dz * dz)
+                if uniform:
+                    s = s0
+                    reff = reff0
+                else:
+                    rj = rad[j]
+                    s = ri + rj
+                    reff = ri * rj / s
+                l0 = s if contact_rest else brest[e + boff]
+                w = 0.0
+                if d < s:
+                    w = -_hertz_over_d(d, s, reff, b)
+                if d > l0:
+                    row = li + layer[j] if nlay > 1 else 0
+                    st = (d - l0) / l0
+                    p = coef[row, 5]
+                    p = p * st + coef[row, 4]
+                    p = p * st + coef[row, 3]
+                    p = p * st + coef[row, 2]
+                    p = p * st + coef[row, 1]
+                    p = p * st + coef[row, 0]
+                    w += s * s * p * st / d
+                fx += w * dx
+                fy += w * dy
+                fz += w * dz
+            for e in range(e0 + bptr[i + 1] - bptr[i], ptr[i + 1]):
+                j = nbr[e]
+                dx = pos[j, 0] - xi
+                dy = pos[j, 1] - yi
+                dz = pos[j, 2] - zi
+                d2 = dx * dx + dy * dy + dz * dz
+                if uniform:
+                    s = s0
+                    reff = reff0
+                else:
+                    rj = rad[j]
+                    s = ri + rj
+                    reff = ri * rj / s
+                if d2 < s * s:
+                    w = -_hertz_over_d(math.sqrt(d2), s, reff, b)
+                    fx += w * dx
+                    fy += w * dy
+                    fz += w * dz
+            out[i, 0] = fx
+            out[i, 1] = fy
+            out[i, 2] = fz
+            if stats:
+                fi = 0.0
+                if mobile[i, 0]:
+                    p_fv += fx * v[i, 0]
+                    p_vv += v[i, 0] * v[i, 0]
+                    fi += fx * fx
+                if mobile[i, 1]:
+                    p_fv += fy * v[i, 1]
+                    p_vv += v[i, 1] * v[i, 1]
+                    fi += fy * fy
+                if mobile[i, 2]:
+                    p_fv += fz * v[i, 2]
+                    p_vv += v[i, 2] * v[i, 2]
+                    fi += fz * fz
+                p_ff += fi
+                if not fi <= p_fm:  # also propagates NaN
+                    p_fm = fi
+                ux = xi - x0[i, 0]
+                uy = yi - x0[i, 1]
+                uz = zi - x0[i, 2]
+                u2 = ux * ux + uy * uy + uz * uz
+                if not u2 <= p_dx:
+                    p_dx = u2
+        if stats:
+            part[c, 0] = p_fv
+            part[c, 1] = p_ff
+            part[c, 2] = p_vv
+            part[c, 3] = p_fm
+            part[c, 4] = p_dx
+
+
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
+def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, uniform,
+                   stats, v, mobile, x0, out, part):
+    """forces_nl for a uniform radius, rest length r_i + r_j and one coefficient set (the
+    paper's tissue; same arguments, the unused ones ignored). The bond loop is
+    branch-free (clamped overlap and strain give exactly zero outside their ranges) with
+    one division per entry, which lets LLVM vectorise it (AVX2 gathers, 4 entries)."""
+    m = pos.shape[0]
+    size = (m + NCHUNK - 1) // NCHUNK
+    r0 = rad[0]
+    s0 = 2.0 * r0
+    reff0 = 0.5 * r0
+    ss0 = s0 * s0
+    kh = 8.0 * b / (3.0 * reff0)
+    c0 = coef[0, 0]
+    c1 = coef[0, 1]
+    c2 = coef[0, 2]
+    c3 = coef[0, 3]
+    c4 = coef[0, 4]
+    c5 = coef[0, 5]
+    for c in prange(NCHUNK):
+        p_fv = 0.0
+        p_ff = 0.0
+        p_vv = 0.0
+        p_fm = 0.0
+        p_dx = 0.0
+        for i in range(c * size, min(m, (c + 1) * size)):
+            xi = pos[i, 0]
+            yi = pos[i, 1]
+            zi = pos[i, 2]
+            ri = rad[i]
+            li = layer[i] * nlay
+            e0 = ptr[i]
+            nb = bptr[i + 1] - bptr[i]
+            boff = bptr[i] - e0
+            fx = 0.0
+            fy = 0.0
+            fz = 0.0
+            for e in range(e0, e0 + nb):
+                j = nbr[e]
+                dx = pos[j, 0] - xi
+                dy = pos[j, 1] - yi
+                dz = pos[j, 2] - zi
+                d = math.sqrt(dx * dx + dy * dy + dz * dz)
+                a = math.sqrt(reff0 * max(s0 - d, 0.0))
+                q = 4.0 * a - C3PI * reff0
+                q2 = q * q
+                fh = kh * a * a * a * (16.0 * a * a - C36PI * a * reff0 + C27PI2 * reff0 * reff0)
+                st = max(d - s0, 0.0) / s0
+                p = ((((c5 * st + c4) * st + c3) * st + c2) * st + c1) * st + c0
+                w = (ss0 * p * st * q2 - fh) / (q2 * d)
+                fx += w * dx
+                fy += w * dy
+                fz += w * dz
+            for e in range(e0 + bptr[i + 1] - bptr[i], ptr[i + 1]):
+                j = nbr[e]
+                dx = pos[j, 0] - xi
+                dy = pos[j, 1] - yi
+                dz = pos[j, 2] - zi
+                d2 = dx * dx + dy * dy + dz * dz
+                if uniform:
+                    s = s0
+                    reff = reff0
+                else:
+                    rj = rad[j]
+                    s = ri + rj
+                    reff = ri * rj / s
+                if d2 < s * s:
+                    w = -_hertz_over_d(math.sqrt(d2), s, reff, b)
+                    fx += w * dx
+                    fy += w * dy
+                    fz += w * dz
+            out[i, 0] = fx
+            out[i, 1] = fy
+            out[i, 2] = fz
+            if stats:
+                fi = 0.0
+                if mobile[i, 0]:
+                    p_fv += fx * v[i, 0]
+                    p_vv += v[i, 0] * v[i, 0]
+                    fi += fx * fx
+                if mobile[i, 1]:
+                    p_fv += fy * v[i, 1]
+                    p_vv += v[i, 1] * v[i, 1]
+                    fi += fy * fy
+                if mobile[i, 2]:
+                    p_fv += fz * v[i, 2]
+                    p_vv += v[i, 2] * v[i, 2]
+                    fi += fz * fz
+                p_ff += fi
+                if not fi <= p_fm:  # also propagates NaN
+                    p_fm = fi
+                ux = xi - x0[i, 0]
+                uy = yi - x0[i, 1]
+                uz = zi - x0[i, 2]
+                u2 = ux * ux + uy * uy + uz * uz
+                if not u2 <= p_dx:
+                    p_dx = u2
+        if stats:
+            part[c, 0] = p_fv
+            part[c, 1] = p_ff
+            part[c, 2] = p_vv
+            part[c, 3] = p_fm
+            part[c, 4] = p_dx
+
+
+@njit(cache=True)
+def reduce_parts(part):
+    """Combine the (NCHUNK,5) chunk results of forces_nl in a fixed order."""
+    out = np.zeros(5)
+    for c in range(part.shape[0]):
+        out[0] += part[c, 0]
+        out[1] += part[c, 1]
+        out[2] += part[c, 2]
+        if not part[c, 3] <= out[3]:
+            out[3] = part[c, 3]
+        if not part[c, 4] <= out[4]:
+            out[4] = part[c, 4]
+    return out
+
+
+@njit(cache=True, parallel=True)
+def virial_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, volume, out):
+    """Per-agent virial stress (design §3, MPa) into out (M,3,3) from the tissue
+    neighbour list (see forces_nl)."""
+    m = pos.shape[0]
+    for i in prange(m):
+        xi = pos[i, 0]
+        yi = pos[i, 1]
+        zi = pos[i, 2]
+        ri = rad[i]
+        e0 = ptr[i]
+        nb = bptr[i + 1] - bptr[i]
+        boff = bptr[i] - e0
+        sxx = 0.0
+        syy = 0.0
+        szz = 0.0
+        sxy = 0.0
+        sxz = 0.0
+        syz = 0.0
+        for e in range(e0, ptr[i + 1]):
+            j = nbr[e]
+            dx = pos[j, 0] - xi
+            dy = pos[j, 1] - yi
+            dz = pos[j, 2] - zi
+            d = math.sqrt(dx * dx + dy * dy + dz * dz)
+            rj = rad[j]
+            l0 = 0.0
+            if e < e0 + nb:
+                l0 = ri + rj if contact_rest else brest[e + boff]
+            if d >= ri + rj and (l0 <= 0.0 or d <= l0):
+                continue
+            row = layer[i] * nlay + layer[j] if nlay > 1 else 0
+            f = pair_force(d, ri, rj, l0, row, coef, b)
+            lever = ri + 0.5 * (d - ri - rj)
+            w = f * lever / (d * d)
+            sxx += w * dx * dx
+            syy += w * dy * dy
+            szz += w * dz * dz
+            sxy += w * dx * dy
+            sxz += w * dx * dz
+            syz += w * dy * dz
+        vv = 1.0 / volume[i]
+        out[i, 0, 0] = sxx * vv
+        out[i, 1, 1] = syy * vv
+        out[i, 2, 2] = szz * vv
+        out[i, 0, 1] = sxy * vv
+        out[i, 1, 0] = sxy * vv
+        out[i, 0, 2] = sxz * vv
+        out[i, 2, 0] = sxz * vv
+        out[i, 1, 2] = syz * vv
+        out[i, 2, 1] = syz * vv

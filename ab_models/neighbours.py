@@ -151,3 +151,123 @@ def csr_to_pairs(ptr, nbr):
     src = np.repeat(np.arange(m, dtype=np.int64), np.diff(ptr))
     keep = src < nbr
     return np.stack([src[keep], nbr[keep]], axis=1)
+
+
+# ---------------------------------------------------------------------------------------
+# Tissue neighbour list (used by ab_models.dynamics): row i = the bonds of i in bond-CSR
+# order (so bond k of row i has rest length bond_rest[bond_ptr[i] + k]), then the
+# non-bonded agents within r_i + r_j + skin in cell-scan order. Neighbour indices int32
+# (4 bytes per entry: the force kernel is bandwidth- and division-bound, not index-bound).
+
+@njit(cache=True, parallel=True)
+def _cell_coords(pos, lower, h, dims, cell):
+    m = pos.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    for i in prange(m):
+        cx = min(max(int((pos[i, 0] - lower[0]) / h), 0), nx - 1)
+        cy = min(max(int((pos[i, 1] - lower[1]) / h), 0), ny - 1)
+        cz = min(max(int((pos[i, 2] - lower[2]) / h), 0), nz - 1)
+        cell[i] = (cx * ny + cy) * nz + cz
+
+
+@njit(cache=True)
+def _counting_sort(cell, ncell, pos, rad):
+    """start (ncell+1,), agent ids sorted by cell, and their positions/radii copied in
+    that order (contiguous reads in the scan)."""
+    m = cell.shape[0]
+    start = np.zeros(ncell + 1, np.int64)
+    for i in range(m):
+        start[cell[i] + 1] += 1
+    for c in range(ncell):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    ids = np.empty(m, np.int32)
+    cpos = np.empty((m, 3))
+    crad = np.empty(m)
+    for i in range(m):
+        c = cell[i]
+        k = fill[c]
+        ids[k] = i
+        cpos[k, 0] = pos[i, 0]
+        cpos[k, 1] = pos[i, 1]
+        cpos[k, 2] = pos[i, 2]
+        crad[k] = rad[i]
+        fill[c] = k + 1
+    return start, ids, cpos, crad
+
+
+@njit(cache=True, parallel=True)
+def _scan32(pos, rad, skin, cell, start, ids, cpos, crad, dims, bptr, bnbr, ptr, nbr, counts, fill):
+    """fill=False: counts[i] = number of non-bonded neighbours of i. fill=True: write the
+    bonds of i and then those neighbours into nbr[ptr[i]:ptr[i+1]]."""
+    m = pos.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    for i in prange(m):
+        c = cell[i]
+        cz = c % nz
+        cy = (c // nz) % ny
+        cx = c // (ny * nz)
+        b0 = bptr[i]
+        b1 = bptr[i + 1]
+        o = 0
+        if fill:
+            o = ptr[i]
+            for e in range(b0, b1):
+                nbr[o] = bnbr[e]
+                o += 1
+        k = 0
+        xi = pos[i, 0]
+        yi = pos[i, 1]
+        zi = pos[i, 2]
+        ri = rad[i] + skin
+        for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
+                cc0 = (ax * ny + ay) * nz
+                s0 = start[cc0 + max(cz - 1, 0)]
+                s1 = start[cc0 + min(cz + 2, nz)]
+                for s in range(s0, s1):  # three consecutive z cells are contiguous
+                    dx = cpos[s, 0] - xi
+                    dy = cpos[s, 1] - yi
+                    dz = cpos[s, 2] - zi
+                    lim = ri + crad[s]
+                    if dx * dx + dy * dy + dz * dz < lim * lim:
+                        j = ids[s]
+                        if j == i:
+                            continue
+                        bonded = False
+                        for e in range(b0, b1):
+                            if bnbr[e] == j:
+                                bonded = True
+                                break
+                        if bonded:
+                            continue
+                        if fill:
+                            nbr[o + k] = j
+                        k += 1
+        if not fill:
+            counts[i] = k
+
+
+def tissue_neighbour_list(pos, rad, skin, bptr, bnbr):
+    """(ptr (M+1,) int64, nbr (E,) int32, n_contact (M,) int64): row i = bonds of i, then
+    all non-bonded j with d_ij < r_i + r_j + skin (see above)."""
+    m = pos.shape[0]
+    lo = pos.min(axis=0)
+    hi = pos.max(axis=0)
+    h = 2.0 * float(rad.max()) + skin
+    ext = np.maximum(hi - lo, h)
+    while np.prod(np.ceil(ext / h)) > 4 * m + 1000:
+        h *= 1.26
+    dims = np.maximum(np.ceil(ext / h).astype(np.int64), 1)
+    cell = np.empty(m, np.int64)
+    _cell_coords(pos, lo, h, dims, cell)
+    start, ids, cpos, crad = _counting_sort(cell, int(np.prod(dims)), pos, rad)
+    counts = np.zeros(m, np.int64)
+    d32 = np.zeros(1, np.int32)
+    d64 = np.zeros(1, np.int64)
+    _scan32(pos, rad, skin, cell, start, ids, cpos, crad, dims, bptr, bnbr, d64, d32, counts, False)
+    ptr = np.zeros(m + 1, np.int64)
+    np.cumsum(counts + np.diff(bptr), out=ptr[1:])
+    nbr = np.empty(int(ptr[-1]), np.int32)
+    _scan32(pos, rad, skin, cell, start, ids, cpos, crad, dims, bptr, bnbr, ptr, nbr, counts, True)
+    return ptr, nbr, counts
