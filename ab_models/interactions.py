@@ -8,6 +8,37 @@ from .errors import ABInputError
 from .forcefield import validate_coefficients
 from .neighbours import pairs_to_csr
 
+#: Largest radius ratio R1/R2 for which paper eq. 1 is defined at every overlap: the
+#: formula has a pole at a = 3 pi R / 4 (R = R1 R2 / (R1 + R2)); a <= sqrt(R1 R2) (d = 0),
+#: and sqrt(R1 R2) < 3 pi R / 4  <=>  R1/R2 < t^2 with t + 1/t = 3 pi / 4, t^2 = 3.2435.
+HERTZ_RATIO_MAX = ((3 * np.pi / 8) + np.sqrt((3 * np.pi / 8) ** 2 - 1)) ** 2
+
+
+def check_pair_geometry(p, r, pairs):
+    """ABInputError for coincident agents (d = 0: no direction for the pair force) and for
+    overlaps beyond the range of paper eq. 1 (contact radius a >= 3 pi R / 4, where the
+    formula has its pole; reachable only for radius ratios > HERTZ_RATIO_MAX)."""
+    if len(pairs) == 0:
+        return
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = np.linalg.norm(p[j] - p[i], axis=1)
+    zero = np.flatnonzero(d == 0)
+    if len(zero):
+        k = zero[:5]
+        raise ABInputError(f"coincident agents (zero distance): {len(zero)} pair(s), e.g. "
+                           + ", ".join(f"{a} and {b}" for a, b in zip(i[k], j[k]))
+                           + "; remove the duplicates")
+    s = r[i] + r[j]
+    reff = r[i] * r[j] / s
+    a = np.sqrt(reff * np.clip(s - d, 0, None))
+    bad = np.flatnonzero(a >= 0.75 * np.pi * reff)
+    if len(bad):
+        k = bad[0]
+        raise ABInputError(f"overlap of agents {i[k]} and {j[k]} (radius ratio {max(r[i[k]], r[j[k]]) / min(r[i[k]], r[j[k]]):.3g}, "
+                           f"d = {d[k]:.3g} mm) reaches the pole of the Hertz formula (eq. 1, a = 3 pi R / 4), "
+                           f"possible only for radius ratios > {HERTZ_RATIO_MAX:.4f}; use radius ratios <= 3.24 "
+                           "or smaller overlaps")
+
 
 def _prepare(positions, radii, bonds, coefficients, B, rest_length):
     p = check_positions(positions)
@@ -40,6 +71,7 @@ def _prepare(positions, radii, bonds, coefficients, B, rest_length):
     if len(ov) and k:
         ov = ov[~np.isin(ov[:, 0] * m + ov[:, 1], bonds[:, 0] * m + bonds[:, 1])]
     pairs = np.concatenate([bonds, ov])
+    check_pair_geometry(p, r, pairs)
     all_rest = np.concatenate([rest, np.zeros(len(ov))])
     all_rows = np.concatenate([rows, np.zeros(len(ov), np.int64)])
     ptr, nbr, (rest2, rows2) = pairs_to_csr(m, pairs, [all_rest, all_rows])

@@ -6,6 +6,7 @@ import numpy as np
 from ._atomic import atomic_path
 from .bonds import build_bonds, check_positions, check_radii
 from .errors import ABInputError
+from .interactions import HERTZ_RATIO_MAX
 from .neighbours import csr_to_pairs, pairs_to_csr
 
 FORMAT_VERSION = 1
@@ -101,18 +102,25 @@ def make_tissue(positions, radius, layer=None, cutoff=1.2, rest_length="contact"
     mob = np.ones((m, 3), bool) if mobile is None else np.asarray(mobile, bool)
     if mob.shape != (m, 3):
         raise ABInputError(f"make_tissue: mobile must be (M,3) bool, got {mob.shape}")
+    if r.max() > HERTZ_RATIO_MAX * r.min():
+        raise ABInputError(f"make_tissue: radius ratio {r.max() / r.min():.4g} > {HERTZ_RATIO_MAX:.4f}: the Hertz "
+                           "formula (paper eq. 1) has a pole inside the overlap range of such pairs (a = 3 pi R / 4); "
+                           "use radius ratios <= 3.24")
     order = morton_order(p, 2.0 * float(np.mean(r)))
     p = np.ascontiguousarray(p[order])
     r = np.ascontiguousarray(r[order])
     lay = np.ascontiguousarray(lay[order].astype(np.int8))
     mob = np.ascontiguousarray(mob[order])
     pairs = build_bonds(p, r, cutoff)
-    if rest_length == "contact":
-        rest = r[pairs[:, 0]] + r[pairs[:, 1]]
-    else:
-        rest = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
-        if len(rest) and rest.min() <= 0:
-            raise ABInputError("make_tissue: coincident agents (zero distance); remove duplicates")
+    # coincident agents are always bonded (d = 0 < cutoff (R_i + R_j)): check the bonds
+    blen = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
+    zero = np.flatnonzero(blen == 0)
+    if len(zero):
+        k = zero[:5]
+        raise ABInputError(f"make_tissue: coincident agents (zero distance), {len(zero)} pair(s), e.g. input points "
+                           + ", ".join(f"{order[a]} and {order[b]}" for a, b in zip(pairs[k, 0], pairs[k, 1]))
+                           + "; remove the duplicates")
+    rest = r[pairs[:, 0]] + r[pairs[:, 1]] if rest_length == "contact" else blen
     ptr, nbr, (rest2,) = pairs_to_csr(m, pairs, [rest])
     return Tissue(positions=p, reference=p.copy(), radius=r, layer=lay, mobile=mob, bond_ptr=ptr,
                   bond_nbr=nbr, bond_rest=np.ascontiguousarray(rest2, np.float64), order=order)

@@ -119,9 +119,6 @@ def test_hertz_pole_is_out_of_reach_for_radius_ratios_below_3_24():
     assert math.sqrt(r1 * r2) > 3 * math.pi * Re / 4
 
 
-@pytest.mark.xfail(strict=True, reason="for radius ratios > 3.24 the Hertz formula's pole a = 3πR/4 lies inside "
-                   "the overlap range: interaction_forces returns -inf/NaN at d = S − 9π²R/16 without an error, and "
-                   "deeper overlaps give a repulsion that decreases with overlap; no radius-ratio check anywhere")
 def test_hertz_pole_for_unequal_radii_gives_finite_monotone_force_or_clear_error():
     r1, r2 = 4 * R, R
     S = r1 + r2
@@ -141,9 +138,6 @@ def test_hertz_pole_for_unequal_radii_gives_finite_monotone_force_or_clear_error
     assert np.all(np.diff(-forces[:, 0, 0]) >= 0)  # repulsion grows as d decreases
 
 
-@pytest.mark.xfail(strict=True, reason="interaction_forces at d exactly 0 (coincident agents) returns NaN forces "
-                   "silently (forces_csr divides by d = 0; its docstring says 'callers check', the public "
-                   "function does not)")
 def test_coincident_agents_in_interaction_forces_is_a_clear_error():
     p = np.array([[0.1, 0.2, 0.3], [0.1, 0.2, 0.3], [0.2, 0.2, 0.3]])
     with pytest.raises((ABInputError, NumericalError), match="coincident|zero distance|duplicate"):
@@ -152,7 +146,6 @@ def test_coincident_agents_in_interaction_forces_is_a_clear_error():
         raise ABInputError("coincident agents gave a finite force")
 
 
-@pytest.mark.xfail(strict=True, reason="virial_stress at d exactly 0 returns a NaN stress tensor silently")
 def test_coincident_agents_in_virial_stress_is_a_clear_error():
     p = np.array([[0.1, 0.2, 0.3], [0.1, 0.2, 0.3]])
     with pytest.raises((ABInputError, NumericalError)):
@@ -161,8 +154,6 @@ def test_coincident_agents_in_virial_stress_is_a_clear_error():
         raise ABInputError("coincident agents gave a finite stress")
 
 
-@pytest.mark.xfail(strict=True, reason="make_tissue accepts coincident agents with rest_length='contact' (only "
-                   "'initial' checks zero bond lengths) and tissue_forces then returns NaN silently")
 def test_coincident_agents_in_a_tissue_are_flagged_before_forces():
     p = np.array([[0.1, 0.2, 0.3], [0.1, 0.2, 0.3], [0.2, 0.2, 0.3]])
     try:
