@@ -19,7 +19,7 @@ from .forcefield import ForceField, characteristic_force, characteristic_stiffne
 from .interactions import _volume
 from .neighbours import tissue_neighbour_list
 
-SKIN_FACTOR = 0.3
+SKIN_FACTOR = 1.0  # skin = R_min: candidates within r_i + r_j + R_min (= 3r: with bond cutoff 1.5 all of them are bonded at creation, so a larger skin costs no entries and saves rebuilds)
 COORDINATION = 12.0  # stiffness scale multiplier for step-size bounds
 
 

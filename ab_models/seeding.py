@@ -16,12 +16,23 @@ MAX_CELLS = 2 ** 31 - 1
 #: 0.015 mm in the 4.5 mm tube 1.26-2.32 mm) with global seeding, k = 30 (measured by
 #: multiscale.experiments.ab_seeding_stats; see docs/ab_models.md).
 PAPER_DISTANCE_FACTOR = 1.73
+#: the same for per-cell seeding on the paper's 8 x 64 x 36 hex tube (independent cells
+#: crowd the interfaces: 1.73 r gives +10.8 %; 1.79 r gives 1,775,801 = +0.48 %, 1.80 r
+#: -1.19 %; measured with coupling.locate as owner, seed 0).
+PER_CELL_DISTANCE_FACTOR = 1.79
 
 
-def default_min_distance(radius):
+def default_min_distance(radius, seeding="global"):
     """Poisson-disc min distance (mm) that reproduces the paper's agent density for agents
-    of ``radius`` mm (the density scales as radius^-3)."""
-    return PAPER_DISTANCE_FACTOR * float(radius)
+    of ``radius`` mm (the density scales as radius^-3), for ``seeding`` "global"
+    (seed_poisson_disc: 1.73 r) or "per_cell" (seed_per_cell on a hex mesh of the paper's
+    resolution: 1.79 r)."""
+    if seeding not in ("global", "per_cell"):
+        raise ABInputError(f"default_min_distance: seeding must be 'global' or 'per_cell', got {seeding!r}")
+    r = float(radius)
+    if not (np.isfinite(r) and r > 0):
+        raise ABInputError(f"default_min_distance: radius must be positive (mm), got {radius!r}")
+    return (PAPER_DISTANCE_FACTOR if seeding == "global" else PER_CELL_DISTANCE_FACTOR) * r
 
 
 def _box(lower, upper, min_distance):

@@ -118,16 +118,34 @@ def main():
         print("global", factor, s)
     res["global"] = glob
 
-    # per-cell seeding (paper): 8 x 64 x 36 hexes
-    d = ab.default_min_distance(R)
-    nodes, cells = tube_mesh()
+    # per-cell seeding (paper): 8 x 64 x 36 hexes, owner = coupling.locate (the coupling's
+    # own point location); 1.73 r (the global factor) and the per-cell default 1.79 r
+    from coupling import locate
+    from coupling.meshes import paper_tube_mesh
+    nodes, cells = paper_tube_mesh()
     lo = nodes[cells].min(axis=1)
     hi = nodes[cells].max(axis=1)
+
+    def owner(q):
+        return locate(nodes, cells, q)[0]
+
+    counts = {}
+    for factor in (ab.seeding.PAPER_DISTANCE_FACTOR, 1.80):
+        t = time.perf_counter()
+        pp, _ = ab.seed_per_cell(lo, hi, owner, factor * R, seed=0)
+        counts[f"{factor:.2f}"] = {"agents": int(len(pp)), "count_error_pct": 100 * (len(pp) / PAPER_AGENTS - 1),
+                                   "seed_s": time.perf_counter() - t}
+        print("per cell", factor, counts[f"{factor:.2f}"])
+        del pp
+    d = ab.default_min_distance(R, seeding="per_cell")
     t = time.perf_counter()
-    p, cell = ab.seed_per_cell(lo, hi, tube_owner, d, seed=0)
+    p, cell = ab.seed_per_cell(lo, hi, owner, d, seed=0)
     dt = time.perf_counter() - t
+    counts[f"{d / R:.2f}"] = {"agents": int(len(p)), "count_error_pct": 100 * (len(p) / PAPER_AGENTS - 1), "seed_s": dt}
+    res["per_cell_count_vs_min_distance"] = counts
     s = stats(p, d)
-    s.update({"min_distance_mm": d, "cells": len(cells), "seed_s": dt, "agents_per_s": len(p) / dt})
+    s.update({"min_distance_mm": d, "min_distance_over_radius": d / R, "cells": len(cells), "seed_s": dt,
+              "agents_per_s": len(p) / dt, "owner": "coupling.locate on coupling.meshes.paper_tube_mesh"})
     tree = cKDTree(p)
     pairs = tree.query_pairs(d, output_type="ndarray")
     cross = cell[pairs[:, 0]] != cell[pairs[:, 1]]
@@ -144,7 +162,7 @@ def main():
     th = np.arctan2(p[:, 2], p[:, 1])
     sel = (p[:, 0] > 1.5) & (p[:, 0] < 2.5) & (th > 0) & (th < 0.6)
     q, qc = p[sel], cell[sel]
-    tis = ab.make_tissue(q, R, cutoff=1.2)
+    tis = ab.make_tissue(q, R, cutoff=1.5)
     qc = qc[tis.order]
     x, thq = tis.positions[:, 0], np.arctan2(tis.positions[:, 2], tis.positions[:, 1])
     rq = np.hypot(tis.positions[:, 1], tis.positions[:, 2])
@@ -178,7 +196,7 @@ def main():
     after = chunk_stats(tis.positions)
     res["per_cell_chunk_equilibration"] = {"agents": tis.n_agents, "fixed_edge_agents": int(edge.sum()),
                                            "measured_interior_agents": int(inner.sum()),
-                                           "field": "ISR3D media c1=0.05, c6=180 MPa, B=0.2, cutoff 1.2, contact rest",
+                                           "field": "ISR3D media c1=0.05, c6=180 MPa, B=0.2, cutoff 1.5, contact rest",
                                            "before": before, "after": after, "report": rep.as_dict()}
     # same statistics for the same chunk of a globally seeded wall (reference)
     print("chunk", res["per_cell_chunk_equilibration"])

@@ -4,10 +4,16 @@ Writes results/bench_ab.json. Run: OPENBLAS_NUM_THREADS=1 .venv/bin/python -m mu
 (first run includes Numba compilation; timings are taken after a warm-up).
 
 What is counted for "pair interactions/s": one force evaluation visits every entry of the
-merged neighbour list (bonds + all pairs within r_i + r_j + skin), each undirected pair
-from both sides (each agent sums its own neighbours; no atomics). We report entries/s
-(directed pair evaluations), undirected pairs/s (half of that) and force-producing
-undirected pairs/s (bonded or overlapping), per force + integrator step.
+tissue neighbour list (bonds + all non-bonded pairs within r_i + r_j + skin), each
+undirected pair from both sides (each agent sums its own neighbours; no atomics). We report
+entries/s (directed pair evaluations), undirected pairs/s (half of that) and
+force-producing undirected pairs/s (bonded or overlapping). Timed: (a) the force kernel
+alone (tissue_forces, incl. the skin check), (b) one full FIRE iteration of equilibrate
+(forces fused with the reductions and the skin check + velocity update + move +
+convergence/blow-up checks), averaged over 30 iterations; (c) the previous kernel
+(int64 merged list with per-entry rest/coefficient row, kernels.forces_csr) on the same
+tissue in the same run, for a before/after under the same machine load.
+Bonds: cutoff 1.5 (R_i + R_j), the default the lead is switching to.
 """
 import json
 import os
@@ -26,6 +32,7 @@ from ab_models.dynamics import neighbour_list
 
 L, RI, RO, R = 4.5, 1.26, 2.32, 0.015
 PAPER_AGENTS = 1767269
+CUTOFF = 1.5
 
 
 def tube_inside(q):
@@ -57,6 +64,27 @@ def bench_scipy_vs_bridson(box=0.3, d=None):
     return out
 
 
+def bench_per_cell():
+    """Per-cell seeding on the paper's 8 x 64 x 36 hex tube, owner = coupling.locate."""
+    from coupling import locate
+    from coupling.meshes import paper_tube_mesh
+    nodes, cells = paper_tube_mesh()
+    lo = nodes[cells].min(axis=1)
+    hi = nodes[cells].max(axis=1)
+
+    def owner(q):
+        return locate(nodes, cells, q)[0]
+
+    d = ab.default_min_distance(R, seeding="per_cell")
+    ab.seed_per_cell(lo[:20], hi[:20], owner, d)  # warm-up
+    t0 = time.perf_counter()
+    p, _ = ab.seed_per_cell(lo, hi, owner, d, seed=0)
+    dt = time.perf_counter() - t0
+    return {"cells": len(cells), "min_distance_mm": d, "min_distance_over_radius": d / R, "agents": len(p),
+            "count_error_pct": 100 * (len(p) / PAPER_AGENTS - 1), "seed_s (incl. locate)": dt,
+            "agents_per_s": len(p) / dt}
+
+
 def main():
     res = {"machine": machine()}
     # warm-up (compilation) on a small problem
@@ -72,44 +100,75 @@ def main():
     pts = ab.seed_poisson_disc(tube_inside, [0, -RO, -RO], [L, RO, RO], d, seed=0)
     t_seed = time.perf_counter() - t0
     t1 = time.perf_counter()
-    tissue = ab.make_tissue(pts, R, cutoff=1.2)
+    tissue = ab.make_tissue(pts, R, cutoff=CUTOFF)
     t_bond = time.perf_counter() - t1
     res["vessel_seeding"] = {"min_distance_mm": d, "agents": len(pts), "paper_agents": PAPER_AGENTS,
                              "count_error_pct": 100 * (len(pts) / PAPER_AGENTS - 1), "seed_s": t_seed,
                              "agents_per_s": len(pts) / t_seed, "make_tissue_s (morton sort + cKDTree bonds + CSR)": t_bond,
                              "seeded_and_bonded_s": t_seed + t_bond, "bonds": tissue.n_bonds}
     del pts
+    res["per_cell_seeding"] = bench_per_cell()
     field = ab.ForceField([0.05, 0, 0, 0, 0, 180.0])
     t2 = time.perf_counter()
     nl = neighbour_list(tissue)
     t_nl = time.perf_counter() - t2
     fbuf = np.empty_like(tissue.positions)
-    mobile = tissue.mobile
-    zero = np.zeros((1, 3))
-    steps = 20
     ab.tissue_forces(tissue, field, out=fbuf)
     times = []
-    for _ in range(steps):
+    for _ in range(15):
         ts = time.perf_counter()
         ab.tissue_forces(tissue, field, out=fbuf)
-        st = ik.force_stats(fbuf, np.broadcast_to(zero, fbuf.shape), mobile)
-        ik.axpy_masked(tissue.positions, fbuf, mobile, 1e-12 / max(np.sqrt(st[3]), 1e-30))
         times.append(time.perf_counter() - ts)
-    tstep = float(np.median(times))
+    tforce = float(np.median(times))
+    # full FIRE iterations (from rest: the bench tissue is the seeded, unrelaxed one)
+    n_it = 30
+    rep = ab.equilibrate(tissue, field, tol=1e-12, max_iterations=n_it)
+    t_fire = rep.wall_s / n_it
+    nl = tissue._nlist
+    # the previous kernel on the same tissue (before/after under the same load)
+    from ab_models import kernels
+    from ab_models.neighbours import merged_neighbour_list
+    src = np.repeat(np.arange(tissue.n_agents, dtype=np.int64), np.diff(tissue.bond_ptr))
+    t3 = time.perf_counter()
+    optr, onbr, orest, orow = merged_neighbour_list(tissue.positions, tissue.radius, nl.skin, tissue.bond_ptr,
+                                                    tissue.bond_nbr, tissue.bond_rest, np.zeros(len(src), np.int64))
+    t_nl_old = time.perf_counter() - t3
+    table = field.pair_table(1)
+    old = []
+    for _ in range(8):
+        ts = time.perf_counter()
+        kernels.forces_csr(tissue.positions, tissue.radius, optr, onbr, orest, orow, table, field.B, True, fbuf)
+        old.append(time.perf_counter() - ts)
+    t_old = float(np.median(old))
+    del optr, onbr, orest, orow
     # force-producing pairs (bonded or overlapping) at this state
-    src = np.repeat(np.arange(tissue.n_agents), np.diff(nl.ptr))
-    dd = np.linalg.norm(tissue.positions[nl.nbr] - tissue.positions[src], axis=1)
-    active = int(np.count_nonzero((nl.rest > 0) | (dd < tissue.radius[src] + tissue.radius[nl.nbr])) // 2)
-    del src, dd
-    res["force_step"] = {"agents": tissue.n_agents, "neighbour_entries": nl.n_entries,
-                         "neighbour_list_build_s": t_nl, "median_force_plus_step_s": tstep,
-                         "directed_pair_evaluations_per_s": nl.n_entries / tstep,
-                         "undirected_pairs_per_s": 0.5 * nl.n_entries / tstep,
+    srcn = np.repeat(np.arange(tissue.n_agents), np.diff(nl.ptr))
+    dd = np.linalg.norm(tissue.positions[nl.nbr] - tissue.positions[srcn], axis=1)
+    bonded = np.zeros(nl.n_entries, bool)
+    rows = np.repeat(nl.ptr[:-1], np.diff(tissue.bond_ptr)) + (np.arange(len(tissue.bond_nbr)) - np.repeat(tissue.bond_ptr[:-1], np.diff(tissue.bond_ptr)))
+    bonded[rows] = True
+    active = int(np.count_nonzero(bonded | (dd < tissue.radius[srcn] + tissue.radius[nl.nbr])) // 2)
+    del srcn, dd, bonded, rows
+    e = nl.n_entries
+    res["force_step"] = {"agents": tissue.n_agents, "bond_cutoff": CUTOFF, "bonds": tissue.n_bonds,
+                         "neighbour_entries (directed)": e, "undirected_pairs": e // 2,
+                         "non_bonded_entries": int(nl.n_contact.sum()),
+                         "neighbour_list_build_s": t_nl,
+                         "force_kernel_s": tforce,
+                         "force_kernel_directed_evaluations_per_s": e / tforce,
+                         "force_kernel_undirected_pairs_per_s": 0.5 * e / tforce,
+                         "fire_iteration_s": t_fire, "fire_iterations_timed": n_it,
+                         "fire_directed_evaluations_per_s": e / t_fire,
+                         "fire_undirected_pairs_per_s": 0.5 * e / t_fire,
+                         "fire_neighbour_rebuilds": rep.neighbour_rebuilds,
                          "force_producing_undirected_pairs": active,
-                         "force_producing_pairs_per_s": active / tstep, "steps": steps}
+                         "previous_kernel_s (forces_csr, int64 merged list)": t_old,
+                         "previous_kernel_directed_evaluations_per_s": e / t_old,
+                         "previous_neighbour_list_build_s": t_nl_old,
+                         "fire_iterations_in_15_min": 900.0 / t_fire}
     nbytes = sum(getattr(tissue, k).nbytes for k in ("positions", "reference", "radius", "layer", "mobile",
                                                      "bond_ptr", "bond_nbr", "bond_rest", "order"))
-    nbytes_nl = nl.ptr.nbytes + nl.nbr.nbytes + nl.rest.nbytes + nl.coef_row.nbytes + nl.x0.nbytes
+    nbytes_nl = nl.ptr.nbytes + nl.nbr.nbytes + nl.n_contact.nbytes + nl.x0.nbytes
     res["memory"] = {"tissue_arrays_gib": nbytes / 2 ** 30, "neighbour_list_gib": nbytes_nl / 2 ** 30,
                      "process_peak_rss_gib (incl. seeding and cKDTree transients)":
                          resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20}
