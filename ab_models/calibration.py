@@ -37,6 +37,7 @@ from .dynamics import equilibrate, tissue_forces, tissue_virial_stress
 from .errors import ABInputError, NumericalError
 from .forcefield import ForceField
 from .seeding import default_min_distance, seed_poisson_disc
+from .preparation import box_mirror_walls, relax_overlaps
 from .tissue import make_tissue
 
 DEFAULT_C10 = 0.035  # MPa, neo-Hookean placeholder target until fe_models ships media_paper.json
@@ -51,6 +52,21 @@ def uniaxial_cauchy_stress(coefficients, stretch):
     i1 = lam ** 2 + 2.0 / lam
     dw = sum((i + 1) * ci * (i1 - 3.0) ** i for i, ci in enumerate(c))
     return 2.0 * (lam ** 2 - 1.0 / lam) * dw
+
+
+def plane_strain_cauchy_stress(coefficients, stretch):
+    """Incompressible plane-strain (pure shear) Cauchy stress (MPa) along the stretch of the
+    reduced polynomial, the other in-plane stress zero: sigma = 2 (lambda^2 - lambda^-2) dW/dI1,
+    I1 = lambda^2 + lambda^-2 + 1. This is the tube wall's circumferential mode under
+    pressure with constrained ends (lambda_z = 1, radial stress small)."""
+    lam = np.asarray(stretch, np.float64)
+    c = np.asarray(coefficients, np.float64).ravel()
+    i1 = lam ** 2 + lam ** -2 + 1.0
+    dw = sum((i + 1) * ci * (i1 - 3.0) ** i for i, ci in enumerate(c))
+    return 2.0 * (lam ** 2 - lam ** -2) * dw
+
+
+TARGETS = {"uniaxial": uniaxial_cauchy_stress, "plane_strain": plane_strain_cauchy_stress}
 
 
 def read_material_json(path):
@@ -101,6 +117,10 @@ def make_block(size=(0.5, 0.3, 0.3), radius=0.015, min_distance=None, cutoff=1.5
     size = np.asarray(size, float)
     d = default_min_distance(radius) if not min_distance else float(min_distance)
     p = seed_poisson_disc(None, [0, 0, 0], size, d, seed=seed)
+    if rest_length != "contact":
+        # As the pipeline prepares the vessel: overlaps resolved by repulsion alone inside
+        # mirror walls, then bonds at their relaxed lengths (a stress-free reference block).
+        p, _ = relax_overlaps(p, radius, box_mirror_walls(p, [0, 0, 0], size, 2 * radius))
     t = make_tissue(p, radius, cutoff=cutoff, rest_length="initial" if rest_length != "contact" else "contact")
     x = t.positions[:, 0]
     g = grip * radius
@@ -114,9 +134,10 @@ def make_block(size=(0.5, 0.3, 0.3), radius=0.015, min_distance=None, cutoff=1.5
                          t.positions.copy())
 
 
-def _section(block):
+def _section(block, plane_strain=False):
     pm = block.tissue.positions[block.middle]
-    return block.area0 * (pm[:, 1].std() / block.sy0) * (pm[:, 2].std() / block.sz0)
+    lateral_z = 1.0 if plane_strain else pm[:, 2].std() / block.sz0
+    return block.area0 * (pm[:, 1].std() / block.sy0) * lateral_z
 
 
 def _reaction(block, f):
@@ -124,7 +145,7 @@ def _reaction(block, f):
     return 0.5 * (f[block.left, 0].sum() - f[block.right, 0].sum())
 
 
-def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=False):
+def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=False, mode="uniaxial"):
     """Stretch the block through ``stretches`` (first must be 1.0: free equilibration).
     Returns dict with per-stretch boundary stress (MPa), force (N), area (mm^2), virial
     stresses (sphere and volume-consistent, xx, MPa), and if ``basis`` the linear fit data
@@ -147,13 +168,18 @@ def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=
             rep = equilibrate(t, field, tol=tol, max_iterations=max_iterations)
             xl = t.positions[block.left, 0].mean()
             t.mobile[block.left | block.right, 0] = False
+            if mode == "plane_strain":
+                # z faces held in their planes: lambda_z = 1, y faces free
+                z = t.positions[:, 2]
+                g = 2.0 * float(t.radius.mean())
+                t.mobile[(z < z.min() + g) | (z > z.max() - g), 2] = False
         else:
             t.positions[:, 0] = xl + (lam / prev) * (t.positions[:, 0] - xl)
             rep = equilibrate(t, field, tol=tol, max_iterations=max_iterations)
         prev = lam
         f = tissue_forces(t, field)
         force = _reaction(block, f)
-        area = _section(block)
+        area = _section(block, mode == "plane_strain")
         length = t.positions[block.right, 0].mean() - t.positions[block.left, 0].mean()
         s_sph = tissue_virial_stress(t, field)[:, 0, 0].mean()
         s_vol = tissue_virial_stress(t, field, volume=area * length / t.n_agents)[:, 0, 0].mean()
@@ -177,7 +203,7 @@ def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=
 
 def calibrate(target_stretch, target_stress, size=(0.5, 0.3, 0.3), radius=0.015, min_distance=None,
               cutoff=1.5, seed=0, B=0.2, rest_length="contact", initial=(0.05, 0, 0, 0, 0, 180.0),
-              stretches=None, max_fits=6, tol=1e-3, log=None):
+              stretches=None, max_fits=6, tol=1e-3, log=None, mode="uniaxial"):
     """Fit bond coefficients c_1..c_6 >= 0 (MPa) so that the block's uniaxial curve matches
     the target (arrays of stretch and Cauchy stress, MPa, interpolated linearly). Returns a
     result dict (coefficients, curves, RMS error, history)."""
@@ -199,7 +225,7 @@ def calibrate(target_stretch, target_stress, size=(0.5, 0.3, 0.3), radius=0.015,
     t0 = time.perf_counter()
     for it in range(max_fits):
         field = ForceField(c, B=B, rest_length=rest_length)
-        res = run_uniaxial(block, field, stretches, tol=tol, basis=True)
+        res = run_uniaxial(block, field, stretches, tol=tol, basis=True, mode=mode)
         stress = np.asarray(res["stress_mpa"])
         rms = float(np.sqrt(np.mean((stress - target) ** 2)))
         history.append({"coefficients_mpa": c.tolist(), "rms_mpa": rms, "rms_pct_of_max": 100 * rms / smax})
@@ -216,7 +242,7 @@ def calibrate(target_stretch, target_stress, size=(0.5, 0.3, 0.3), radius=0.015,
         sol, _ = nnls(res["G"] / scale, rhs)
         c = sol / scale
     rms, c, res = best
-    return {"coefficients_mpa": c.tolist(), "B_mpa": B, "rest_length": rest_length,
+    return {"coefficients_mpa": c.tolist(), "B_mpa": B, "rest_length": rest_length, "mode": mode,
             "stretch": res["stretch"], "target_stress_mpa": target.tolist(), "block_stress_mpa": res["stress_mpa"],
             "virial_volume_xx_mpa": res["virial_volume_xx_mpa"], "virial_sphere_xx_mpa": res["virial_sphere_xx_mpa"],
             "virial_bound_mpa": res["virial_bound_mpa"], "area_mm2": res["area_mm2"], "force_n": res["force_n"],
@@ -260,6 +286,9 @@ def main(argv=None):
     ap.add_argument("--max-fits", type=int, default=6)
     ap.add_argument("--tol", type=float, default=1e-3, help="equilibrium tolerance (x characteristic force)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--mode", default="uniaxial", choices=sorted(TARGETS),
+                    help="virtual test: uniaxial (lateral faces free) or plane_strain (z faces held, "
+                         "the tube wall's circumferential mode with constrained ends)")
     args = ap.parse_args(argv)
     try:
         if args.radius <= 0 or args.cutoff <= 0 or args.steps < 2 or args.stretch_max <= 1.0:
@@ -282,12 +311,12 @@ def main(argv=None):
             if np.any(~np.isfinite(cfe)):
                 raise ABInputError("target C_i0 must be finite")
             lam_t = np.linspace(1.0, args.stretch_max, 61)
-            sig_t = uniaxial_cauchy_stress(cfe, lam_t)
+            sig_t = TARGETS[args.mode](cfe, lam_t)
         res = calibrate(lam_t, sig_t, size=args.block, radius=args.radius, min_distance=args.min_distance or None,
                         cutoff=args.cutoff, seed=args.seed, B=args.b,
                         rest_length="contact" if args.rest_length == "contact" else "tissue",
                         stretches=stretches, max_fits=args.max_fits, tol=args.tol,
-                        log=lambda s: print(s, file=sys.stderr))
+                        log=lambda s: print(s, file=sys.stderr), mode=args.mode)
     except ABInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -63,7 +63,7 @@ def seed_agents(scene: dict, history) -> tuple[np.ndarray, dict]:
     a = scene["agents"]
     g = scene["geometry"]
     radius = a["radius_mm"]
-    min_distance = a["min_distance_mm"] or ab_models.default_min_distance(radius)
+    min_distance = a["min_distance_mm"] or ab_models.default_min_distance(radius, seeding=a["seeding"])
     nodes, cells = history.nodes, history.cells
     t0 = time.perf_counter()
     if a["seeding"] == "per_cell":
@@ -90,6 +90,57 @@ def seed_agents(scene: dict, history) -> tuple[np.ndarray, dict]:
     info = {"min_distance_mm": float(min_distance), "seeding": a["seeding"],
             "seed_wall_s": time.perf_counter() - t0, "seeded": int(len(points))}
     return points, info
+
+
+def mirror_ghosts(points: np.ndarray, scene: dict, depth: float, x_range) -> np.ndarray:
+    """Mirror images (G,3) of the agents within `depth` mm of the tube's lumen, outer surface
+    and ends, reflected across that surface (radially for the cylinders, in x for the ends).
+    Held fixed, they form walls as dense as the tissue that keep a relaxing tissue inside the
+    FE domain without a free surface."""
+    g = scene["geometry"]
+    ri, ro = g["inner_radius_mm"], g["outer_radius_mm"]
+    x0, x1 = x_range
+    r = np.hypot(points[:, 1], points[:, 2])
+    ghosts = []
+    for surface, near in ((ri, r < ri + depth), (ro, r > ro - depth)):
+        p = points[near].copy()
+        scale = (2 * surface - r[near]) / r[near]
+        p[:, 1] *= scale
+        p[:, 2] *= scale
+        ghosts.append(p)
+    for plane, near in ((x0, points[:, 0] < x0 + depth), (x1, points[:, 0] > x1 - depth)):
+        p = points[near].copy()
+        p[:, 0] = 2 * plane - p[:, 0]
+        ghosts.append(p)
+    ghosts = np.concatenate(ghosts)
+    # an agent exactly on a surface would coincide with its own image
+    keep = np.linalg.norm(ghosts - np.concatenate([points[np.hypot(points[:, 1], points[:, 2]) < ri + depth],
+                                                     points[r > ro - depth],
+                                                     points[points[:, 0] < x0 + depth],
+                                                     points[points[:, 0] > x1 - depth]]), axis=1) > 1e-9 * depth
+    return ghosts[keep]
+
+
+def relax_seeded(points: np.ndarray, radius: float, scene: dict, x_range, max_iterations: int,
+                 progress: bool):
+    """Resolve the overlaps of a seeded tissue by Hertz repulsion alone, confined to the FE
+    domain by fixed mirror-image walls (`mirror_ghosts`). Returns (points (M,3), report)."""
+    import ab_models
+
+    walls = mirror_ghosts(points, scene, 2 * radius, x_range)
+    return ab_models.relax_overlaps(points, radius, walls, B=scene["agents"]["repulsion_b_mpa"],
+                                    tol=scene["agents"]["seed_equilibrium_tol"],
+                                    max_iterations=max_iterations, progress=progress)
+
+
+def _boundary_layer(points: np.ndarray, scene: dict, depth: float) -> np.ndarray:
+    """Agents (M,) bool within `depth` mm of the tube's lumen, outer surface, ends or (quarter
+    sector) symmetry planes, in the reference configuration."""
+    g = scene["geometry"]
+    r = np.hypot(points[:, 1], points[:, 2])
+    near = ((r < g["inner_radius_mm"] + depth) | (r > g["outer_radius_mm"] - depth)
+            | (points[:, 0] < points[:, 0].min() + depth) | (points[:, 0] > points[:, 0].max() - depth))
+    return near
 
 
 def _surface_radius(r_ab: np.ndarray, r_fe: np.ndarray, fe_radius: float, mask: np.ndarray) -> float:
@@ -141,12 +192,20 @@ def _agent_stage(scene: dict, stage: Path, fe_summary: dict, items: set, progres
     points, seed_info = seed_agents(scene, history)
     field = ab_models.ForceField(bond_coefficients(scene), B=a["repulsion_b_mpa"],
                                  rest_length=a["rest_length"])
-    tissue = ab_models.make_tissue(points, np.full(len(points), a["radius_mm"]),
-                                   cutoff=a["bond_cutoff"], rest_length=a["rest_length"])
+    radii = np.full(len(points), a["radius_mm"])
     pre = None
     if a["equilibrate_seeded"]:
-        pre = ab_models.equilibrate(tissue, field, tol=c["equilibrium_tol"],
+        x_range = (history.nodes[:, 0].min(), history.nodes[:, 0].max())
+        points, pre = relax_seeded(points, a["radius_mm"], scene, x_range, c["max_iterations"], progress)
+    # Bonds on the relaxed tissue: with rest_length "initial" the reference state carries no
+    # bond pre-tension; with "contact" every bond longer than R_i + R_j pulls from the start,
+    # and the tissue is equilibrated once more with its surface layer held in place.
+    tissue = ab_models.make_tissue(points, radii, cutoff=a["bond_cutoff"], rest_length=a["rest_length"])
+    if a["equilibrate_seeded"] and a["rest_length"] == "contact":
+        tissue.mobile[:] = ~_boundary_layer(tissue.positions, scene, 2 * a["radius_mm"])[:, None]
+        pre = ab_models.equilibrate(tissue, field, tol=a["seed_equilibrium_tol"],
                                     max_iterations=c["max_iterations"], progress=progress)
+        tissue.mobile[:] = True
         tissue.reference[:] = tissue.positions
     # Agents seeded in the true annulus lie up to a few um outside the faceted FE walls, and
     # equilibration may push surface agents out by a fraction of a radius: both are snapped

@@ -127,7 +127,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                _positive, "> 0"),
         "seed": Key(0, int, "-", "Random seed of the seeding.", _nonneg, ">= 0"),
         "equilibrate_seeded": Key(True, bool, "-", "Equilibrate the seeded tissue before driving "
-                                  "(closes per-cell gaps and overlaps)."),
+                                  "(closes per-cell gaps and overlaps; surface layer held)."),
+        "seed_equilibrium_tol": Key(1e-2, float, "-", "Residual-force tolerance of that "
+                                    "equilibration (x characteristic force).", _positive, "> 0"),
     },
     "coupling": {
         "substeps": Key(4, int, "-", "Sub-steps of each FE load step while agents follow "
