@@ -26,7 +26,8 @@ import numpy as np
 
 from .errors import CouplingError
 
-JSON_ATTRS = ("units", "ends", "sector", "pressure_mpa", "material", "scene")
+JSON_ATTRS = ("material", "scene")            # JSON documents
+PLAIN_ATTRS = ("units", "ends", "sector", "pressure_mpa")  # plain strings / numbers
 
 
 @dataclass
@@ -148,6 +149,10 @@ def read_fe_history(path) -> FEHistory:
             except Exception as exc:  # h5py raises assorted errors on damaged data
                 raise CouplingError(f"{path}: dataset {ds} cannot be read ({exc}); rerun the FE stage") from None
         attrs = {}
+        for key in PLAIN_ATTRS:
+            if key in f.attrs:
+                raw = f.attrs[key]
+                attrs[key] = raw.decode() if isinstance(raw, bytes) else (raw.item() if hasattr(raw, "item") else raw)
         for key in JSON_ATTRS:
             if key in f.attrs:
                 raw = f.attrs[key]
@@ -184,7 +189,10 @@ def write_fe_history(path, history: FEHistory) -> None:
             for name, ds in _DATASETS.items():
                 f.create_dataset(ds, data=np.asarray(getattr(history, name)))
             for key, value in history.attrs.items():
-                f.attrs[key] = json.dumps(value)
+                if key in JSON_ATTRS:
+                    f.attrs[key] = value if isinstance(value, str) else json.dumps(value)
+                else:
+                    f.attrs[key] = value
             f.attrs["package_version"] = history.package_version
         os.replace(tmp, path)
     except BaseException:

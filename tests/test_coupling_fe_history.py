@@ -18,7 +18,7 @@ def fabricated_history(S=4, seed=0):
                      inner_radius_mm=1.26 + 0.2 * load, outer_radius_mm=2.32 + 0.1 * load,
                      stress=rng.normal(size=(E, 3, 3)), stress_cylindrical=rng.normal(size=(E, 3)),
                      centre_deformed=nodes[cells].mean(axis=1),
-                     attrs={"units": {"length": "mm", "stress": "MPa"}, "ends": "fixed", "sector": "full",
+                     attrs={"units": "mm, N, MPa", "ends": "fixed", "sector": "full",
                             "pressure_mpa": 0.013332, "material": {"model": "reduced_polynomial"},
                             "scene": {"name": "test"}},
                      package_version="0.1.0")
@@ -58,7 +58,8 @@ def _write_raw(path, h, drop=None, replace=None, bad_attr=False):
                 continue
             data = replace[1] if replace and replace[0] == ds else getattr(h, name)
             f.create_dataset(ds, data=data)
-        f.attrs["ends"] = "not json {" if bad_attr else '"fixed"'
+        f.attrs["ends"] = "fixed"
+        f.attrs["material"] = "not json {" if bad_attr else '{"model": "reduced_polynomial"}'
 
 
 def test_missing_dataset_and_shape_mismatch(tmp_path):
@@ -77,7 +78,7 @@ def test_missing_dataset_and_shape_mismatch(tmp_path):
     with pytest.raises(CouplingError, match=r"/cells/stress has shape"):
         read_fe_history(p)
     _write_raw(p, h, bad_attr=True)
-    with pytest.raises(CouplingError, match="attribute 'ends' is not valid JSON"):
+    with pytest.raises(CouplingError, match="attribute 'material' is not valid JSON"):
         read_fe_history(p)
 
 
