@@ -35,17 +35,32 @@ def expected_agents(scene: dict) -> int:
     return int(round(density * wall_volume(scene)))
 
 
+def bond_calibration_path(name_or_path: str) -> Path:
+    """A shipped agent calibration (ab_models/data/NAME.json) or a path to one."""
+    path = Path(name_or_path)
+    if path.suffix != ".json" and not path.exists():
+        import ab_models
+        path = Path(ab_models.__file__).resolve().parent / "data" / f"{name_or_path}.json"
+    return path
+
+
 def bond_coefficients(scene: dict) -> np.ndarray:
     """The bond c_1..c_6 (MPa) of the scene: from its calibration file or its coefficients."""
     a = scene["agents"]
     if a["calibration"]:
-        path = Path(a["calibration"])
+        from .errors import SceneError
+        path = bond_calibration_path(a["calibration"])
         try:
             data = json.loads(path.read_text())
             coeffs = np.asarray(data["coefficients_mpa"], dtype=float)
         except (OSError, ValueError, KeyError) as exc:
-            from .errors import SceneError
             raise SceneError(f"agents.calibration {path}: cannot read coefficients_mpa ({exc})") from None
+        if coeffs.shape != (6,) or not np.all(np.isfinite(coeffs)) or np.any(coeffs < 0):
+            raise SceneError(f"agents.calibration {path}: coefficients_mpa must be six finite numbers >= 0")
+        made_for = data.get("rest_length")
+        if made_for and (made_for == "contact") != (a["rest_length"] == "contact"):
+            raise SceneError(f"agents.calibration {path} was fitted with rest_length {made_for!r} but the "
+                             f"scene uses {a['rest_length']!r}; recalibrate or change agents.rest_length")
         return coeffs
     return np.asarray(a["coefficients_mpa"], dtype=float)
 

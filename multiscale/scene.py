@@ -110,19 +110,21 @@ SCHEMA: dict[str, dict[str, Key]] = {
                          "~1.77M agents in its vessel.", _positive, "> 0"),
         "min_distance_mm": Key(0.0, float, "mm", "Poisson-disc minimum distance; 0 derives it "
                                "from the radius to reach the paper's agent density.", _nonneg, ">= 0"),
-        "seeding": Key("per_cell", str, "-", "'per_cell' (paper: each FE hex seeded on its own) "
-                       "or 'global' (one Poisson-disc sample of the wall).", *_SEEDING),
+        "seeding": Key("global", str, "-", "'global' (one Poisson-disc sample of the wall) or "
+                       "'per_cell' (paper: each FE hex on its own; crowds the cell interfaces).", *_SEEDING),
         "bond_cutoff": Key(1.5, float, "-", "Bonds to neighbours with d < cutoff (R_i + R_j); 1.5 gives "
                            "~11.5 bonds an agent (1.2 gives ~5.8, below rigidity).",
                            lambda v: v >= 1.0, ">= 1"),
-        "rest_length": Key("contact", str, "-", "Bond rest length: 'contact' (paper: R_i + R_j) "
-                           "or 'initial' (ISR3D: length at bonding).", *_REST),
+        "rest_length": Key("initial", str, "-", "Bond rest length: 'initial' (ISR3D: length at "
+                           "bonding, stress-free reference) or 'contact' (paper: R_i + R_j, bonds "
+                           "pre-tensioned).", *_REST),
         "coefficients_mpa": Key([0.05, 0.0, 0.0, 0.0, 0.0, 180.0], list, "MPa",
                                 "Bond polynomial c_1..c_6 (>= 0; ISR3D media defaults).",
                                 lambda v: len(v) == 6 and all(c >= 0 for c in v),
                                 "six numbers >= 0"),
-        "calibration": Key("", str, "-", "Agent bond calibration JSON (from `multiscale calibrate "
-                           "agents`); non-empty overrides coefficients_mpa."),
+        "calibration": Key("media_paper_bonds", str, "-", "Agent bond calibration: shipped name "
+                           "(ab_models/data/NAME.json) or a JSON from `multiscale calibrate agents`; "
+                           "empty uses coefficients_mpa."),
         "repulsion_b_mpa": Key(0.2, float, "MPa", "Elastic constant B of the Hertz repulsion.",
                                _positive, "> 0"),
         "seed": Key(0, int, "-", "Random seed of the seeding.", _nonneg, ">= 0"),
