@@ -66,7 +66,8 @@ def plane_strain_cauchy_stress(coefficients, stretch):
     return 2.0 * (lam ** 2 - lam ** -2) * dw
 
 
-TARGETS = {"uniaxial": uniaxial_cauchy_stress, "plane_strain": plane_strain_cauchy_stress}
+TARGETS = {"uniaxial": uniaxial_cauchy_stress, "plane_strain": plane_strain_cauchy_stress,
+           "pure_shear": plane_strain_cauchy_stress}
 
 
 def read_material_json(path):
@@ -134,9 +135,11 @@ def make_block(size=(0.5, 0.3, 0.3), radius=0.015, min_distance=None, cutoff=1.5
                          t.positions.copy())
 
 
-def _section(block, plane_strain=False):
+def _section(block, mode="uniaxial", stretch=1.0):
     pm = block.tissue.positions[block.middle]
-    lateral_z = 1.0 if plane_strain else pm[:, 2].std() / block.sz0
+    if mode == "pure_shear":
+        return block.area0 / stretch
+    lateral_z = 1.0 if mode == "plane_strain" else pm[:, 2].std() / block.sz0
     return block.area0 * (pm[:, 1].std() / block.sy0) * lateral_z
 
 
@@ -168,18 +171,26 @@ def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=
             rep = equilibrate(t, field, tol=tol, max_iterations=max_iterations)
             xl = t.positions[block.left, 0].mean()
             t.mobile[block.left | block.right, 0] = False
-            if mode == "plane_strain":
-                # z faces held in their planes: lambda_z = 1, y faces free
+            g = 2.0 * float(t.radius.mean())
+            if mode in ("plane_strain", "pure_shear"):
+                # z faces held in their planes: lambda_z = 1
                 z = t.positions[:, 2]
-                g = 2.0 * float(t.radius.mean())
                 t.mobile[(z < z.min() + g) | (z > z.max() - g), 2] = False
+            if mode == "pure_shear":
+                # y faces carried affinely to 1/lambda: the incompressible kinematics the FE
+                # trajectories impose on the wall (lambda_theta = lambda, lambda_r = 1/lambda)
+                y = t.positions[:, 1]
+                yc = float(y.mean())
+                t.mobile[(y < y.min() + g) | (y > y.max() - g), 1] = False
         else:
             t.positions[:, 0] = xl + (lam / prev) * (t.positions[:, 0] - xl)
+            if mode == "pure_shear":
+                t.positions[:, 1] = yc + (prev / lam) * (t.positions[:, 1] - yc)
             rep = equilibrate(t, field, tol=tol, max_iterations=max_iterations)
         prev = lam
         f = tissue_forces(t, field)
         force = _reaction(block, f)
-        area = _section(block, mode == "plane_strain")
+        area = _section(block, mode, lam)
         length = t.positions[block.right, 0].mean() - t.positions[block.left, 0].mean()
         s_sph = tissue_virial_stress(t, field)[:, 0, 0].mean()
         s_vol = tissue_virial_stress(t, field, volume=area * length / t.n_agents)[:, 0, 0].mean()
@@ -287,8 +298,9 @@ def main(argv=None):
     ap.add_argument("--tol", type=float, default=1e-3, help="equilibrium tolerance (x characteristic force)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--mode", default="uniaxial", choices=sorted(TARGETS),
-                    help="virtual test: uniaxial (lateral faces free) or plane_strain (z faces held, "
-                         "the tube wall's circumferential mode with constrained ends)")
+                    help="virtual test: uniaxial (lateral faces free), plane_strain (z faces held, y "
+                         "free) or pure_shear (z held, y carried to 1/lambda: the incompressible "
+                         "kinematics FE trajectories impose on the wall with constrained ends)")
     args = ap.parse_args(argv)
     try:
         if args.radius <= 0 or args.cutoff <= 0 or args.steps < 2 or args.stretch_max <= 1.0:

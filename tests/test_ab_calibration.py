@@ -2,6 +2,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from ab_models import calibration as cal
 from ab_models.forcefield import ForceField
@@ -44,3 +45,27 @@ def test_cli_bad_input_writes_nothing(tmp_path):
     bad.write_text(json.dumps({"foo": 1}))
     assert cal.main(["--out", str(out), "--material-json", str(bad)]) == 2
     assert not out.exists()
+
+
+def test_target_curves_match_closed_forms():
+    """Neo-Hookean: uniaxial 2 C10 (l^2 - 1/l), plane strain / pure shear 2 C10 (l^2 - l^-2)."""
+    from ab_models.calibration import TARGETS
+    lam = np.linspace(1.0, 1.3, 7)
+    c10 = 0.0357
+    np.testing.assert_allclose(TARGETS["uniaxial"]([c10], lam), 2 * c10 * (lam**2 - 1 / lam), rtol=1e-14)
+    for mode in ("plane_strain", "pure_shear"):
+        np.testing.assert_allclose(TARGETS[mode]([c10], lam), 2 * c10 * (lam**2 - lam**-2), rtol=1e-14)
+
+
+def test_pure_shear_block_follows_the_prescribed_kinematics():
+    from ab_models.calibration import make_block, run_uniaxial
+    from ab_models import ForceField
+    block = make_block(size=(0.3, 0.2, 0.2), radius=0.015, rest_length="initial")
+    field = ForceField([0.18, 0, 0, 0, 0, 0], rest_length="initial")
+    res = run_uniaxial(block, field, [1.0, 1.1], tol=1e-2, mode="pure_shear")
+    y = block.tissue.positions[:, 1]
+    y0 = block.seeded[:, 1]
+    # the y extent of the block shrinks to 1/lambda (grips carried affinely)
+    assert np.ptp(y) == pytest.approx(np.ptp(y0) / 1.1, rel=0.02)
+    assert res["area_mm2"][1] == pytest.approx(res["area_mm2"][0] / 1.1, rel=1e-12)
+    assert res["stress_mpa"][1] > 0
