@@ -1,4 +1,4 @@
-"""Bond construction (scipy cKDTree) and input checks shared by the public API."""
+"""Bond construction (Numba cell list, neighbours.bond_csr) and input checks shared by the public API."""
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -40,14 +40,9 @@ def build_bonds(positions, radii, cutoff):
         raise ABInputError(f"build_bonds: cutoff must be positive (multiple of R_i + R_j), got {cutoff!r}")
     if p.shape[0] < 2:
         return np.zeros((0, 2), np.int64)
-    tree = cKDTree(p)
-    pairs = tree.query_pairs(float(cutoff) * 2.0 * float(r.max()), output_type="ndarray").astype(np.int64)
-    if len(pairs):
-        d = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
-        pairs = pairs[d < cutoff * (r[pairs[:, 0]] + r[pairs[:, 1]])]
-    pairs.sort(axis=1)
-    pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
-    return pairs
+    from .neighbours import bond_csr, csr_to_pairs  # Numba cell list (rows sorted: pairs come out lexsorted)
+    ptr, nbr, _ = bond_csr(p, r, float(cutoff))
+    return csr_to_pairs(ptr, nbr)
 
 
 def overlapping_pairs(positions, radii):

@@ -248,7 +248,7 @@ def _scan32(pos, rad, skin, cell, start, ids, cpos, crad, dims, bptr, bnbr, ptr,
             counts[i] = k
 
 
-def tissue_neighbour_list(pos, rad, skin, bptr, bnbr):
+def tissue_neighbour_list_2p(pos, rad, skin, bptr, bnbr):
     """(ptr (M+1,) int64, nbr (E,) int32, n_contact (M,) int64): row i = bonds of i, then
     all non-bonded j with d_ij < r_i + r_j + skin (see above)."""
     m = pos.shape[0]
@@ -271,3 +271,204 @@ def tissue_neighbour_list(pos, rad, skin, bptr, bnbr):
     nbr = np.empty(int(ptr[-1]), np.int32)
     _scan32(pos, rad, skin, cell, start, ids, cpos, crad, dims, bptr, bnbr, ptr, nbr, counts, True)
     return ptr, nbr, counts
+
+
+# ---------------------------------------------------------------------------------------
+# Single-pass builders (used by the tissue): cells of size h/2 with a 5x5x5 stencil (42 %
+# fewer candidate distance tests than h cells with 3x3x3), z-runs of 5 consecutive cells
+# contiguous in the cell-sorted copy, agents visited in agent (Morton) order. Each
+# row is written into a capacity-bounded buffer in one pass; rows that overflow are
+# rescanned into the final array (rare). Row contents are in cell-scan order: the result
+# does not depend on the number of threads.
+
+CAP = 16  # buffered non-bonded candidates per agent (overflowing rows are rescanned)
+SUB = 2   # cells per interaction range along each axis
+
+
+def _grid(pos, reach):
+    """Cell size (>= reach/SUB), dims and lower corner for a cell list whose +-SUB stencil
+    covers every pair closer than ``reach``."""
+    m = pos.shape[0]
+    lo = pos.min(axis=0)
+    hi = pos.max(axis=0)
+    h = reach / SUB * (1.0 + 1e-12)
+    ext = np.maximum(hi - lo, h)
+    while np.prod(np.ceil(ext / h)) > 16 * m + 1000:
+        h *= 1.26
+    dims = np.maximum(np.ceil(ext / h).astype(np.int64), 1)
+    return lo, h, dims
+
+
+@njit(cache=True, inline="always")
+def _scan_row(i, xi, yi, zi, ri, c, start, ids, cpos, crad, dims, reach_sub, bptr, bnbr, out, o, cap):
+    """Non-bonded j != i with |x_j - x_i| < ri + crad_j (ri includes the skin); writes the
+    first ``cap`` into out[o:], returns the count."""
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    cz = c % nz
+    cy = (c // nz) % ny
+    cx = c // (ny * nz)
+    b0 = bptr[i]
+    b1 = bptr[i + 1]
+    k = 0
+    for ax in range(max(cx - reach_sub, 0), min(cx + reach_sub + 1, nx)):
+        for ay in range(max(cy - reach_sub, 0), min(cy + reach_sub + 1, ny)):
+            cc0 = (ax * ny + ay) * nz
+            s0 = start[cc0 + max(cz - reach_sub, 0)]
+            s1 = start[cc0 + min(cz + reach_sub + 1, nz)]
+            for s in range(s0, s1):
+                dx = cpos[s, 0] - xi
+                dy = cpos[s, 1] - yi
+                dz = cpos[s, 2] - zi
+                lim = ri + crad[s]
+                if dx * dx + dy * dy + dz * dz < lim * lim:
+                    j = ids[s]
+                    if j == i:
+                        continue
+                    bonded = False
+                    for e in range(b0, b1):
+                        if bnbr[e] == j:
+                            bonded = True
+                            break
+                    if bonded:
+                        continue
+                    if k < cap:
+                        out[o + k] = j
+                    k += 1
+    return k
+
+
+@njit(cache=True, parallel=True)
+def _scan_buffered(pos, rad, cell, start, ids, cpos, crad, skin, dims, reach_sub, bptr, bnbr, buf, cap, counts):
+    m = ids.shape[0]
+    for i in prange(m):
+        counts[i] = _scan_row(i, pos[i, 0], pos[i, 1], pos[i, 2], rad[i] + skin, cell[i], start, ids, cpos,
+                              crad, dims, reach_sub, bptr, bnbr, buf, i * cap, cap)
+
+
+@njit(cache=True, parallel=True)
+def _assemble(pos, rad, cell, start, ids, cpos, crad, skin, dims, reach_sub, bptr, bnbr, buf, cap, counts, ptr,
+              nbr):
+    m = pos.shape[0]
+    for i in prange(m):
+        o = ptr[i]
+        for e in range(bptr[i], bptr[i + 1]):
+            nbr[o] = bnbr[e]
+            o += 1
+        n = counts[i]
+        if n <= cap:
+            for k in range(n):
+                nbr[o + k] = buf[i * cap + k]
+        else:  # overflow: rescan straight into the final row (same order)
+            _scan_row(i, pos[i, 0], pos[i, 1], pos[i, 2], rad[i] + skin, cell[i], start, ids, cpos, crad, dims,
+                      reach_sub, bptr, bnbr, nbr, o, n)
+
+
+def tissue_neighbour_list(pos, rad, skin, bptr, bnbr):
+    """(ptr (M+1,) int64, nbr (E,) int32, n_contact (M,) int64): row i = bonds of i, then
+    all non-bonded j with d_ij < r_i + r_j + skin in cell-scan order; one scan (the
+    previous two-pass builder is kept as :func:`tissue_neighbour_list_2p`, same sets)."""
+    m = pos.shape[0]
+    lo, h, dims = _grid(pos, 2.0 * float(rad.max()) + skin)
+    reach_sub = int(np.ceil((2.0 * float(rad.max()) + skin) / h))
+    cell = np.empty(m, np.int64)
+    _cell_coords(pos, lo, h, dims, cell)
+    start, ids, cpos, crad = _counting_sort(cell, int(np.prod(dims)), pos, rad)
+    counts = np.empty(m, np.int64)
+    buf = np.empty(m * CAP, np.int32)
+    _scan_buffered(pos, rad, cell, start, ids, cpos, crad, skin, dims, reach_sub, bptr, bnbr, buf, CAP, counts)
+    ptr = np.zeros(m + 1, np.int64)
+    np.cumsum(counts + np.diff(bptr), out=ptr[1:])
+    nbr = np.empty(int(ptr[-1]), np.int32)
+    _assemble(pos, rad, cell, start, ids, cpos, crad, skin, dims, reach_sub, bptr, bnbr, buf, CAP, counts, ptr, nbr)
+    return ptr, nbr, counts
+
+
+# ---------------------------------------------------------------------------------------
+# Bond CSR straight from a cell list (make_tissue, build_bonds): row i = all j != i with
+# d_ij < cutoff (r_i + r_j), sorted by j; one buffered scan as above.
+
+BOND_CAP = 24
+
+
+@njit(cache=True, inline="always")
+def _bond_row(i, xi, yi, zi, ri, cutoff, c, start, ids, cpos, crad, dims, reach_sub, out, o, cap):
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    cz = c % nz
+    cy = (c // nz) % ny
+    cx = c // (ny * nz)
+    k = 0
+    for ax in range(max(cx - reach_sub, 0), min(cx + reach_sub + 1, nx)):
+        for ay in range(max(cy - reach_sub, 0), min(cy + reach_sub + 1, ny)):
+            cc0 = (ax * ny + ay) * nz
+            s0 = start[cc0 + max(cz - reach_sub, 0)]
+            s1 = start[cc0 + min(cz + reach_sub + 1, nz)]
+            for s in range(s0, s1):
+                dx = cpos[s, 0] - xi
+                dy = cpos[s, 1] - yi
+                dz = cpos[s, 2] - zi
+                lim = cutoff * (ri + crad[s])
+                if math.sqrt(dx * dx + dy * dy + dz * dz) < lim:
+                    j = ids[s]
+                    if j == i:
+                        continue
+                    if k < cap:  # insertion into the sorted row
+                        q = k
+                        while q > 0 and out[o + q - 1] > j:
+                            out[o + q] = out[o + q - 1]
+                            q -= 1
+                        out[o + q] = j
+                    k += 1
+    return k
+
+
+@njit(cache=True, parallel=True)
+def _bond_scan(pos, rad, cutoff, cell, start, ids, cpos, crad, dims, reach_sub, buf, cap, counts):
+    m = pos.shape[0]
+    for i in prange(m):
+        counts[i] = _bond_row(i, pos[i, 0], pos[i, 1], pos[i, 2], rad[i], cutoff, cell[i], start, ids, cpos, crad,
+                              dims, reach_sub, buf, i * cap, cap)
+
+
+@njit(cache=True, parallel=True)
+def _bond_assemble(pos, rad, cutoff, cell, start, ids, cpos, crad, dims, reach_sub, buf, cap, counts, ptr, nbr,
+                   length):
+    m = pos.shape[0]
+    for i in prange(m):
+        o = ptr[i]
+        n = counts[i]
+        if n <= cap:
+            for k in range(n):
+                nbr[o + k] = buf[i * cap + k]
+        else:
+            _bond_row(i, pos[i, 0], pos[i, 1], pos[i, 2], rad[i], cutoff, cell[i], start, ids, cpos, crad, dims,
+                      reach_sub, nbr, o, n)
+        for e in range(o, o + n):
+            j = nbr[e]
+            dx = pos[i, 0] - pos[j, 0]
+            dy = pos[i, 1] - pos[j, 1]
+            dz = pos[i, 2] - pos[j, 2]
+            length[e] = math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+def bond_csr(pos, rad, cutoff):
+    """Bonds d_ij < cutoff (r_i + r_j) as a CSR over both directions, rows sorted by
+    neighbour: (ptr (M+1,) int64, nbr (2K,) int64, length (2K,) mm)."""
+    m = pos.shape[0]
+    if m < 2:
+        return np.zeros(m + 1, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    reach = float(cutoff) * 2.0 * float(rad.max())
+    lo, h, dims = _grid(pos, reach)
+    reach_sub = int(np.ceil(reach / h))
+    cell = np.empty(m, np.int64)
+    _cell_coords(pos, lo, h, dims, cell)
+    start, ids, cpos, crad = _counting_sort(cell, int(np.prod(dims)), pos, rad)
+    counts = np.empty(m, np.int64)
+    buf = np.empty(m * BOND_CAP, np.int32)
+    _bond_scan(pos, rad, float(cutoff), cell, start, ids, cpos, crad, dims, reach_sub, buf, BOND_CAP, counts)
+    ptr = np.zeros(m + 1, np.int64)
+    np.cumsum(counts, out=ptr[1:])
+    nbr = np.empty(int(ptr[-1]), np.int32)
+    length = np.empty(int(ptr[-1]))
+    _bond_assemble(pos, rad, float(cutoff), cell, start, ids, cpos, crad, dims, reach_sub, buf, BOND_CAP, counts,
+                   ptr, nbr, length)
+    return ptr, nbr.astype(np.int64), length

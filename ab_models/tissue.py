@@ -4,10 +4,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._atomic import atomic_path
-from .bonds import build_bonds, check_positions, check_radii
+from .bonds import check_positions, check_radii
 from .errors import ABInputError
 from .interactions import HERTZ_RATIO_MAX
-from .neighbours import csr_to_pairs, pairs_to_csr
+from .neighbours import bond_csr, csr_to_pairs
 
 FORMAT_VERSION = 1
 
@@ -111,17 +111,23 @@ def make_tissue(positions, radius, layer=None, cutoff=1.2, rest_length="contact"
     r = np.ascontiguousarray(r[order])
     lay = np.ascontiguousarray(lay[order].astype(np.int8))
     mob = np.ascontiguousarray(mob[order])
-    pairs = build_bonds(p, r, cutoff)
+    if not (np.isfinite(cutoff) and cutoff > 0):
+        raise ABInputError(f"build_bonds: cutoff must be positive (multiple of R_i + R_j), got {cutoff!r}")
+    # bond CSR over both directions straight from a Numba cell list (rows sorted by neighbour)
+    ptr, nbr, blen = bond_csr(p, r, float(cutoff))
     # coincident agents are always bonded (d = 0 < cutoff (R_i + R_j)): check the bonds
-    blen = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
     zero = np.flatnonzero(blen == 0)
     if len(zero):
+        src = np.repeat(np.arange(m, dtype=np.int64), np.diff(ptr))
+        zero = zero[src[zero] < nbr[zero]]
         k = zero[:5]
         raise ABInputError(f"make_tissue: coincident agents (zero distance), {len(zero)} pair(s), e.g. input points "
-                           + ", ".join(f"{order[a]} and {order[b]}" for a, b in zip(pairs[k, 0], pairs[k, 1]))
+                           + ", ".join(f"{order[a]} and {order[b]}" for a, b in zip(src[k], nbr[k]))
                            + "; remove the duplicates")
-    rest = r[pairs[:, 0]] + r[pairs[:, 1]] if rest_length == "contact" else blen
-    ptr, nbr, (rest2,) = pairs_to_csr(m, pairs, [rest])
+    if rest_length == "contact":
+        rest2 = np.repeat(r, np.diff(ptr)) + r[nbr]
+    else:
+        rest2 = blen
     return Tissue(positions=p, reference=p.copy(), radius=r, layer=lay, mobile=mob, bond_ptr=ptr,
                   bond_nbr=nbr, bond_rest=np.ascontiguousarray(rest2, np.float64), order=order)
 
