@@ -20,6 +20,7 @@ from .interactions import _volume
 from .neighbours import tissue_neighbour_list
 
 SKIN_FACTOR = 1.0  # skin = R_min: candidates within r_i + r_j + R_min (= 3r: with bond cutoff 1.5 all of them are bonded at creation, so a larger skin costs no entries and saves rebuilds)
+GRADIENT_SAFETY = 1.5  # margin on the increment's strain estimated from the neighbour pairs (follow_trajectory)
 COORDINATION = 12.0  # stiffness scale multiplier for step-size bounds
 
 
@@ -36,7 +37,21 @@ class NeighbourList:
         self.skin = skin
         self.n_layers = t.n_layers
         self.uniform = bool(t.radius.min() == t.radius.max())
+        self.rmax = float(t.radius.max())
+        self.strain = 0.0  # Lipschitz bound of the prescribed motion carried along since the build
         self.builds = 1
+
+    def limit2(self):
+        """Squared largest displacement (relative to x0) that keeps the list valid.
+
+        A pair missing from the list had d0 >= r_i + r_j + skin at the build. If x0 was
+        carried along by a prescribed motion g with |g_i - g_j| <= strain |x0_i - x0_j|
+        (``follow_trajectory``) and no agent moved more than u away from x0 + g, then
+        d >= (r_i + r_j + skin)(1 - strain) - 2 u >= r_i + r_j as long as
+        u <= (skin - strain (2 r_max + skin)) / 2. Without prescribed motion (strain 0)
+        this is the usual skin/2; a negative limit forces a rebuild."""
+        lim = 0.5 * (self.skin - self.strain * (2.0 * self.rmax + self.skin))
+        return lim * lim if lim > 0.0 else -1.0
 
     @property
     def n_entries(self):
@@ -62,7 +77,7 @@ def _current_list(tissue):
 def neighbour_list(tissue):
     """The tissue's neighbour list, rebuilt if some agent moved more than skin/2."""
     nl = _current_list(tissue)
-    if ik.max_displacement2(tissue.positions, nl.x0) > (0.5 * nl.skin) ** 2:
+    if not ik.max_displacement2(tissue.positions, nl.x0) <= nl.limit2():
         nl = _new_list(tissue, nl)
     return nl
 
@@ -84,7 +99,7 @@ def forces_and_stats(tissue, field, out, v, mobile):
     (if some agent moved more than skin/2 the list is rebuilt and the forces recomputed)."""
     nl = _current_list(tissue)
     st = kernels.reduce_parts(_kernel_call(tissue, field, nl, out, True, v, mobile))
-    if not st[4] <= (0.5 * nl.skin) ** 2:
+    if not st[4] <= nl.limit2():
         nl = _new_list(tissue, nl)
         st = kernels.reduce_parts(_kernel_call(tissue, field, nl, out, True, v, mobile))
     return st[:4]
@@ -331,8 +346,19 @@ def follow_trajectory(tissue, field, increment, substeps=4, relax_iterations=50,
     f = np.empty_like(tissue.positions)
     total = 0
     ratio = np.nan
-    for _ in range(int(substeps)):
-        ik.add_all(tissue.positions, inc, 1.0 / int(substeps))
+    # Skin check relative to the prescribed motion: the list's reference positions x0 are
+    # carried along with the increment, so only the displacement caused by the interactions
+    # counts, and the strain of the increment (its Lipschitz constant at the neighbour
+    # scale, times GRADIENT_SAFETY) shrinks the allowed displacement (NeighbourList.limit2).
+    nl = neighbour_list(tissue)
+    grad = GRADIENT_SAFETY * ik.pair_gradient_bound(tissue.positions, inc, nl.ptr, nl.nbr)
+    n_sub = int(substeps)
+    for _ in range(n_sub):
+        ik.add_all(tissue.positions, inc, 1.0 / n_sub)
+        nl = tissue._nlist
+        if nl is not None and nl.x0.shape == inc.shape:
+            ik.add_all(nl.x0, inc, 1.0 / n_sub)
+            nl.strain += grad / n_sub
         n, ratio = overdamped_relax(tissue, field, int(relax_iterations), max_step, tol, f)
         total += n
     return TrajectoryReport(substeps=int(substeps), iterations=total, max_force_ratio=float(ratio),

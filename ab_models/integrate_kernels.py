@@ -189,3 +189,35 @@ def fire_move(x, v, mobile, dt, scale):
                 va = v[i, k] * scale
                 v[i, k] = va
                 x[i, k] += dt * va
+
+
+@njit(cache=True, parallel=True)
+def pair_gradient_bound(x, inc, ptr, nbr):
+    """max over neighbour-list entries (i, j) of |inc_i - inc_j| / |x_i - x_j|: the
+    Lipschitz constant of a prescribed displacement increment at the neighbour scale
+    (chunked max; NaN propagates)."""
+    m = x.shape[0]
+    part = np.zeros(NCHUNK)
+    size = (m + NCHUNK - 1) // NCHUNK
+    for c in prange(NCHUNK):
+        mx = 0.0
+        for i in range(c * size, min(m, (c + 1) * size)):
+            for e in range(ptr[i], ptr[i + 1]):
+                j = nbr[e]
+                d2 = 0.0
+                u2 = 0.0
+                for k in range(3):
+                    d = x[j, k] - x[i, k]
+                    u = inc[j, k] - inc[i, k]
+                    d2 += d * d
+                    u2 += u * u
+                if d2 > 0.0:
+                    g = u2 / d2
+                    if not g <= mx:
+                        mx = g
+        part[c] = mx
+    mx = 0.0
+    for c in range(NCHUNK):
+        if not part[c] <= mx:
+            mx = part[c]
+    return math.sqrt(mx)

@@ -68,6 +68,35 @@ def test_follow_trajectory_translation_and_fixed_agents():
     assert np.abs(t.positions[~fixed] - (x1 + stretch)[~fixed]).max() > 0
 
 
+def test_follow_trajectory_skin_check_relative_to_prescribed_motion():
+    """The neighbour list is carried along with the prescribed increment: a large rigid
+    translation or a smooth stretch triggers no rebuild, yet the forces equal those from a
+    freshly built list; a strain larger than the skin allows forces a rebuild."""
+    from ab_models.dynamics import neighbour_list
+    field = ab.ForceField(MEDIA)
+    t = random_block()
+    ab.equilibrate(t, field)
+    builds = neighbour_list(t).builds
+    inc = np.tile([0.3, -0.2, 0.1], (t.n_agents, 1))  # 20 radii: the absolute check would rebuild each substep
+    ab.follow_trajectory(t, field, inc, substeps=4, relax_iterations=5)
+    assert t._nlist.builds == builds
+    x = t.positions - t.positions.mean(0)
+    ab.follow_trajectory(t, field, 0.02 * x * [1.0, -0.5, -0.5], substeps=4, relax_iterations=10)
+    assert t._nlist.builds == builds
+    f = ab.tissue_forces(t, field)
+    t2 = ab.Tissue(**{k: getattr(t, k).copy() for k in ("positions", "reference", "radius", "layer", "mobile",
+                                                          "bond_ptr", "bond_nbr", "bond_rest", "order")})
+    assert np.allclose(f, ab.tissue_forces(t2, field), rtol=0, atol=1e-12 * np.abs(f).max())
+    x = t.positions - t.positions.mean(0)
+    ab.follow_trajectory(t, field, 0.5 * x * [1.0, -0.5, -0.5], substeps=2, relax_iterations=3)
+    assert t._nlist.builds > builds
+    # and after that the list is again complete
+    f = ab.tissue_forces(t, field)
+    t2.positions[...] = t.positions
+    t2.invalidate()
+    assert np.allclose(f, ab.tissue_forces(t2, field), rtol=0, atol=1e-12 * np.abs(f).max())
+
+
 def lattice(n, a):
     g = np.arange(n) * a
     return np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
