@@ -52,11 +52,16 @@ class BinGrid:
 
     @classmethod
     def covering(cls, x_range: tuple[float, float], r_range: tuple[float, float], size: float):
-        """The grid whose first bin starts at the lower corner of the given ranges (mm)."""
+        """The grid whose first bin starts at the lower corner of the given ranges (mm).
+
+        The number of bins along each axis is the range over `size`, rounded to the nearest
+        whole number: a sliver left at the far edge (less than half a bin) joins the last bin
+        rather than forming a bin of its own that holds a few points of one model only.
+        """
         if not size > 0:
             raise ValueError(f"bin size must be > 0 mm, got {size}")
-        nx = max(1, int(np.ceil((x_range[1] - x_range[0]) / size - 1e-9)))
-        nr = max(1, int(np.ceil((r_range[1] - r_range[0]) / size - 1e-9)))
+        nx = max(1, int(np.floor((x_range[1] - x_range[0]) / size + 0.5)))
+        nr = max(1, int(np.floor((r_range[1] - r_range[0]) / size + 0.5)))
         return cls(float(x_range[0]), float(r_range[0]), float(size), nx, nr)
 
     @property
@@ -68,7 +73,8 @@ class BinGrid:
         return self.r0 + self.size * np.arange(self.nr + 1)
 
     def index(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Bin indices (ix, ir) of points (P,3); points beyond the grid go to the edge bins."""
+        """Bin indices (ix, ir) of points (P,3); points beyond the grid go to the edge bins
+        (the last bin of an axis spans up to 1.5 bin sizes, see `covering`)."""
         x = points[:, 0]
         r = np.hypot(points[:, 1], points[:, 2])
         ix = np.clip(np.floor((x - self.x0) / self.size).astype(np.int64), 0, self.nx - 1)

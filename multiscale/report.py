@@ -66,7 +66,7 @@ def write_heatmaps(path, grid: BinGrid, fe_mean, ab_mean, title: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(3, 2, figsize=(10, 9), constrained_layout=True)
-    extent = [grid.x_edges[0], grid.x_edges[-1], grid.r_edges[0], grid.r_edges[-1]]
+    extent = [grid.x_edges[0], grid.x_edges[-1], grid.r_edges[0], grid.r_edges[-1]]  # nominal edges
     for c, name in enumerate(COMPONENTS):
         both = np.concatenate([fe_mean[..., c].ravel(), ab_mean[..., c].ravel()])
         both = both[np.isfinite(both)]

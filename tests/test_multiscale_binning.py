@@ -35,13 +35,14 @@ def test_bin_average_of_a_bin_wise_constant_field_is_exact():
     rng = np.random.default_rng(2)
     pts, r, _ = random_ring_points(5000, rng)
     grid = BinGrid.covering((0.0, 3.0), (1.0, 2.0), 0.32)
-    assert (grid.nx, grid.nr) == (10, 4)
+    assert (grid.nx, grid.nr) == (9, 3)  # 3.0/0.32 = 9.4 and 1.0/0.32 = 3.1: slivers join the last bins
     ix, ir = grid.index(pts)
+    assert ix.max() == 8 and ir.max() == 2
     values = (ix * 10 + ir).astype(float)
     mean, count = grid.average(pts, values)
     assert count.sum() == 5000
     filled = count > 0
-    expect = (np.arange(10)[:, None] * 10 + np.arange(4)[None, :]).astype(float)
+    expect = (np.arange(9)[:, None] * 10 + np.arange(3)[None, :]).astype(float)
     np.testing.assert_allclose(mean[..., 0][filled], expect[filled])
 
 
