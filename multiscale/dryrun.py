@@ -3,7 +3,8 @@
 Sizes are exact for the structured tube (cells, nodes, dofs) and estimates for the agents
 (the paper's density scaled by (0.015 mm / radius)^3, and the bonds per agent measured on
 seeded tissue). Times and memory come from the measured rates in `results/cost_model.json`
-(written by `python -m multiscale.experiments.benchmarks`) when that file exists, otherwise
+(written by `python -m multiscale.experiments.cost_model` from measured runs: times and
+memory scale linearly with dofs and agents, as the benchmarks show) when it exists, otherwise
 from `DEFAULT_RATES` below: the budgets of design §7, stated as such in the output.
 """
 from __future__ import annotations
@@ -13,16 +14,14 @@ from pathlib import Path
 
 from .pipeline import expected_agents
 
-# Design §7 budgets, used only until a benchmark run writes results/cost_model.json.
+# Design §7 budgets, used only until results/cost_model.json holds measured rates.
 DEFAULT_RATES = {
     "source": "design budgets (no results/cost_model.json yet)",
-    "bonds_per_agent": 6.5,
+    "bonds_per_agent": 6.0,
     "fe_seconds_per_newton_per_dof": 1.5 / 64_000,
     "newton_iterations_per_step": 4.0,
-    "ab_seconds_per_agent_iteration": 0.1 / 1.77e6,
-    "equilibration_iterations": 2000,
-    "bytes_per_agent": 600.0,
-    "bytes_per_dof": 6_000.0,
+    "ab_seconds_per_agent": 900.0 / 1.77e6,
+    "bytes_per_agent": 8 * 2**30 / 1.77e6,
 }
 
 
@@ -59,11 +58,8 @@ def estimate(scene: dict) -> dict:
     fe_s = None
     if fe["dofs"]:
         fe_s = fe["dofs"] * r["fe_seconds_per_newton_per_dof"] * r["newton_iterations_per_step"] * steps
-    c = scene["coupling"]
-    iterations = (r["equilibration_iterations"] * (2 if scene["agents"]["equilibrate_seeded"] else 1)
-                  + steps * c["substeps"] * c["relax_iterations"])
-    ab_s = agents * r["ab_seconds_per_agent_iteration"] * iterations
-    mem = agents * r["bytes_per_agent"] + (fe["dofs"] or 0) * r["bytes_per_dof"]
+    ab_s = agents * r["ab_seconds_per_agent"]
+    mem = agents * r["bytes_per_agent"]
     return {"fe": fe, "agents": agents, "bonds": bonds, "load_steps": steps,
             "outputs": items, "fe_seconds": fe_s, "ab_seconds": ab_s,
             "memory_gib": mem / 2**30, "rates_from": r["source"]}

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import resource
 import time
 from pathlib import Path
 
@@ -179,6 +180,7 @@ def run_scene(scene: dict, stage: Path, comm=None, progress: bool = True) -> dic
         try:
             summary = _agent_stage(scene, stage, fe_summary, items, progress)
             summary["wall_s"] = time.perf_counter() - t_start
+            summary["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
             if "fe_history" not in items:
                 (stage / "fe_history.h5").unlink(missing_ok=True)
             if "summary" in items:

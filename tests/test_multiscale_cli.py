@@ -72,3 +72,12 @@ def test_output_file_instead_of_folder(tmp_path):
     f.write_text("x")
     with pytest.raises(OutputError, match="not a folder"):
         outdir.check_target(f, overwrite=True)
+
+
+def test_dry_run_describes_and_writes_nothing(tmp_path):
+    out = tmp_path / "out"
+    res = run_cli("run", "paper_fixed", "--out", str(out), "--dry-run")
+    assert res.returncode == 0, res.stderr
+    assert "18432 hex cells" in res.stdout and "63936 dofs" in res.stdout
+    assert "~1,767,269 of radius 0.015 mm" in res.stdout
+    assert not out.exists()
