@@ -41,7 +41,7 @@ def build_bonds(positions, radii, cutoff):
     if p.shape[0] < 2:
         return np.zeros((0, 2), np.int64)
     from .neighbours import bond_csr, csr_to_pairs  # Numba cell list (rows sorted: pairs come out lexsorted)
-    ptr, nbr, _ = bond_csr(p, r, float(cutoff))
+    ptr, nbr, _, _ = bond_csr(p, r, float(cutoff))
     return csr_to_pairs(ptr, nbr)
 
 

@@ -274,15 +274,16 @@ def tissue_neighbour_list_2p(pos, rad, skin, bptr, bnbr):
 
 
 # ---------------------------------------------------------------------------------------
-# Single-pass builders (used by the tissue): cells of size h/2 with a 5x5x5 stencil (42 %
-# fewer candidate distance tests than h cells with 3x3x3), z-runs of 5 consecutive cells
-# contiguous in the cell-sorted copy, agents visited in agent (Morton) order. Each
+# Single-pass builders (used by the tissue): cells of size h/SUB with a (2 SUB + 1)^3
+# stencil, z-runs of consecutive cells contiguous in the cell-sorted copy, agents visited
+# in agent (Morton) order. Each
 # row is written into a capacity-bounded buffer in one pass; rows that overflow are
 # rescanned into the final array (rare). Row contents are in cell-scan order: the result
 # does not depend on the number of threads.
 
 CAP = 16  # buffered non-bonded candidates per agent (overflowing rows are rescanned)
-SUB = 2   # cells per interaction range along each axis
+SUB = 1   # cells per interaction range along each axis (1: 3x3x3 stencil; 2 tests 42 % fewer candidates but
+          # costs more in stencil bookkeeping: 1.40 vs 1.12 s CPU for the 1.77M-agent list, one thread)
 
 
 def _grid(pos, reach):
@@ -431,7 +432,7 @@ def _bond_scan(pos, rad, cutoff, cell, start, ids, cpos, crad, dims, reach_sub, 
 
 @njit(cache=True, parallel=True)
 def _bond_assemble(pos, rad, cutoff, cell, start, ids, cpos, crad, dims, reach_sub, buf, cap, counts, ptr, nbr,
-                   length):
+                   length, contact):
     m = pos.shape[0]
     for i in prange(m):
         o = ptr[i]
@@ -448,14 +449,15 @@ def _bond_assemble(pos, rad, cutoff, cell, start, ids, cpos, crad, dims, reach_s
             dy = pos[i, 1] - pos[j, 1]
             dz = pos[i, 2] - pos[j, 2]
             length[e] = math.sqrt(dx * dx + dy * dy + dz * dz)
+            contact[e] = rad[i] + rad[j]
 
 
 def bond_csr(pos, rad, cutoff):
     """Bonds d_ij < cutoff (r_i + r_j) as a CSR over both directions, rows sorted by
-    neighbour: (ptr (M+1,) int64, nbr (2K,) int64, length (2K,) mm)."""
+    neighbour: (ptr (M+1,) int64, nbr (2K,) int64, length (2K,) mm, contact r_i + r_j (2K,) mm)."""
     m = pos.shape[0]
     if m < 2:
-        return np.zeros(m + 1, np.int64), np.zeros(0, np.int64), np.zeros(0)
+        return np.zeros(m + 1, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
     reach = float(cutoff) * 2.0 * float(rad.max())
     lo, h, dims = _grid(pos, reach)
     reach_sub = int(np.ceil(reach / h))
@@ -464,11 +466,133 @@ def bond_csr(pos, rad, cutoff):
     start, ids, cpos, crad = _counting_sort(cell, int(np.prod(dims)), pos, rad)
     counts = np.empty(m, np.int64)
     buf = np.empty(m * BOND_CAP, np.int32)
-    _bond_scan(pos, rad, float(cutoff), cell, start, ids, cpos, crad, dims, reach_sub, buf, BOND_CAP, counts)
+    _bond_cells(start, ids, cpos, crad, float(cutoff), dims, reach_sub, buf, BOND_CAP, counts,
+                _stencil_cap(start, reach_sub))
     ptr = np.zeros(m + 1, np.int64)
     np.cumsum(counts, out=ptr[1:])
-    nbr = np.empty(int(ptr[-1]), np.int32)
+    nbr = np.empty(int(ptr[-1]), np.int64)
     length = np.empty(int(ptr[-1]))
+    contact = np.empty(int(ptr[-1]))
     _bond_assemble(pos, rad, float(cutoff), cell, start, ids, cpos, crad, dims, reach_sub, buf, BOND_CAP, counts,
-                   ptr, nbr, length)
-    return ptr, nbr.astype(np.int64), length
+                   ptr, nbr, length, contact)
+    return ptr, nbr, length, contact
+
+
+# ---------------------------------------------------------------------------------------
+# Cell-blocked scans: the candidates of a cell's stencil are gathered once into a
+# contiguous scratch buffer and every agent of that cell tests them in one flat loop
+# (no per-agent stencil bookkeeping). Same rows, same order as the per-agent scans.
+
+NBLOCK = 512
+
+
+@njit(cache=True, inline="always")
+def _gather(c, start, cpos, crad, ids, dims, reach_sub, gx, gy, gz, gr, gi):
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    cz = c % nz
+    cy = (c // nz) % ny
+    cx = c // (ny * nz)
+    n = 0
+    for ax in range(max(cx - reach_sub, 0), min(cx + reach_sub + 1, nx)):
+        for ay in range(max(cy - reach_sub, 0), min(cy + reach_sub + 1, ny)):
+            cc0 = (ax * ny + ay) * nz
+            for s in range(start[cc0 + max(cz - reach_sub, 0)], start[cc0 + min(cz + reach_sub + 1, nz)]):
+                gx[n] = cpos[s, 0]
+                gy[n] = cpos[s, 1]
+                gz[n] = cpos[s, 2]
+                gr[n] = crad[s]
+                gi[n] = ids[s]
+                n += 1
+    return n
+
+
+@njit(cache=True, parallel=True)
+def _scan_cells(start, ids, cpos, crad, skin, dims, reach_sub, bptr, bnbr, buf, cap, counts, gcap):
+    ncell = start.shape[0] - 1
+    per = (ncell + NBLOCK - 1) // NBLOCK
+    for blk in prange(NBLOCK):
+        gx = np.empty(gcap)
+        gy = np.empty(gcap)
+        gz = np.empty(gcap)
+        gr = np.empty(gcap)
+        gi = np.empty(gcap, np.int32)
+        for c in range(blk * per, min(ncell, (blk + 1) * per)):
+            if start[c + 1] == start[c]:
+                continue
+            n = _gather(c, start, cpos, crad, ids, dims, reach_sub, gx, gy, gz, gr, gi)
+            for s in range(start[c], start[c + 1]):
+                i = ids[s]
+                xi = cpos[s, 0]
+                yi = cpos[s, 1]
+                zi = cpos[s, 2]
+                ri = crad[s] + skin
+                b0 = bptr[i]
+                b1 = bptr[i + 1]
+                o = i * cap
+                k = 0
+                for q in range(n):
+                    dx = gx[q] - xi
+                    dy = gy[q] - yi
+                    dz = gz[q] - zi
+                    lim = ri + gr[q]
+                    if dx * dx + dy * dy + dz * dz < lim * lim:
+                        j = gi[q]
+                        if j == i:
+                            continue
+                        bonded = False
+                        for e in range(b0, b1):
+                            if bnbr[e] == j:
+                                bonded = True
+                                break
+                        if bonded:
+                            continue
+                        if k < cap:
+                            buf[o + k] = j
+                        k += 1
+                counts[i] = k
+
+
+@njit(cache=True, parallel=True)
+def _bond_cells(start, ids, cpos, crad, cutoff, dims, reach_sub, buf, cap, counts, gcap):
+    ncell = start.shape[0] - 1
+    per = (ncell + NBLOCK - 1) // NBLOCK
+    for blk in prange(NBLOCK):
+        gx = np.empty(gcap)
+        gy = np.empty(gcap)
+        gz = np.empty(gcap)
+        gr = np.empty(gcap)
+        gi = np.empty(gcap, np.int32)
+        for c in range(blk * per, min(ncell, (blk + 1) * per)):
+            if start[c + 1] == start[c]:
+                continue
+            n = _gather(c, start, cpos, crad, ids, dims, reach_sub, gx, gy, gz, gr, gi)
+            for s in range(start[c], start[c + 1]):
+                i = ids[s]
+                xi = cpos[s, 0]
+                yi = cpos[s, 1]
+                zi = cpos[s, 2]
+                ri = crad[s]
+                o = i * cap
+                k = 0
+                for q in range(n):
+                    dx = gx[q] - xi
+                    dy = gy[q] - yi
+                    dz = gz[q] - zi
+                    lim = cutoff * (ri + gr[q])
+                    if math.sqrt(dx * dx + dy * dy + dz * dz) < lim:
+                        j = gi[q]
+                        if j == i:
+                            continue
+                        if k < cap:
+                            p = k
+                            while p > 0 and buf[o + p - 1] > j:
+                                buf[o + p] = buf[o + p - 1]
+                                p -= 1
+                            buf[o + p] = j
+                        k += 1
+                counts[i] = k
+
+
+def _stencil_cap(start, reach_sub):
+    occ = int(np.diff(start).max()) if start.shape[0] > 1 else 0
+    return max(1, occ * (2 * reach_sub + 1) ** 3)

@@ -114,7 +114,7 @@ def make_tissue(positions, radius, layer=None, cutoff=1.2, rest_length="contact"
     if not (np.isfinite(cutoff) and cutoff > 0):
         raise ABInputError(f"build_bonds: cutoff must be positive (multiple of R_i + R_j), got {cutoff!r}")
     # bond CSR over both directions straight from a Numba cell list (rows sorted by neighbour)
-    ptr, nbr, blen = bond_csr(p, r, float(cutoff))
+    ptr, nbr, blen, contact = bond_csr(p, r, float(cutoff))
     # coincident agents are always bonded (d = 0 < cutoff (R_i + R_j)): check the bonds
     zero = np.flatnonzero(blen == 0)
     if len(zero):
@@ -124,10 +124,7 @@ def make_tissue(positions, radius, layer=None, cutoff=1.2, rest_length="contact"
         raise ABInputError(f"make_tissue: coincident agents (zero distance), {len(zero)} pair(s), e.g. input points "
                            + ", ".join(f"{order[a]} and {order[b]}" for a, b in zip(src[k], nbr[k]))
                            + "; remove the duplicates")
-    if rest_length == "contact":
-        rest2 = np.repeat(r, np.diff(ptr)) + r[nbr]
-    else:
-        rest2 = blen
+    rest2 = contact if rest_length == "contact" else blen
     return Tissue(positions=p, reference=p.copy(), radius=r, layer=lay, mobile=mob, bond_ptr=ptr,
                   bond_nbr=nbr, bond_rest=np.ascontiguousarray(rest2, np.float64), order=order)
 
