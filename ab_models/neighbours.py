@@ -338,12 +338,52 @@ def _scan_row(i, xi, yi, zi, ri, c, start, ids, cpos, crad, dims, reach_sub, bpt
     return k
 
 
+MARK_BLOCKS = 16  # agent blocks of the buffered scan (each marks the bonds of its agent in an (M,) stamp array)
+
+
 @njit(cache=True, parallel=True)
 def _scan_buffered(pos, rad, cell, start, ids, cpos, crad, skin, dims, reach_sub, bptr, bnbr, buf, cap, counts):
-    m = ids.shape[0]
-    for i in prange(m):
-        counts[i] = _scan_row(i, pos[i, 0], pos[i, 1], pos[i, 2], rad[i] + skin, cell[i], start, ids, cpos,
-                              crad, dims, reach_sub, bptr, bnbr, buf, i * cap, cap)
+    """Non-bonded neighbours of every agent into buf[i*cap:] (first cap) and counts. The
+    bonded test is a stamp array per block (mark[j] == i iff j is bonded to i or j == i)
+    instead of a search of i's bond row: half the cost of the scan. Rows are independent,
+    so the result does not depend on the blocks or threads."""
+    m = pos.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    per = (m + MARK_BLOCKS - 1) // MARK_BLOCKS
+    for blk in prange(MARK_BLOCKS):
+        mark = np.full(m, -1, np.int32)
+        for i in range(blk * per, min(m, (blk + 1) * per)):
+            for e in range(bptr[i], bptr[i + 1]):
+                j = bnbr[e]
+                if 0 <= j < m:
+                    mark[j] = i
+            mark[i] = i
+            c = cell[i]
+            cz = c % nz
+            cy = (c // nz) % ny
+            cx = c // (ny * nz)
+            xi = pos[i, 0]
+            yi = pos[i, 1]
+            zi = pos[i, 2]
+            ri = rad[i] + skin
+            k = 0
+            o = i * cap
+            for ax in range(max(cx - reach_sub, 0), min(cx + reach_sub + 1, nx)):
+                for ay in range(max(cy - reach_sub, 0), min(cy + reach_sub + 1, ny)):
+                    cc0 = (ax * ny + ay) * nz
+                    for s in range(start[cc0 + max(cz - reach_sub, 0)], start[cc0 + min(cz + reach_sub + 1, nz)]):
+                        dx = cpos[s, 0] - xi
+                        dy = cpos[s, 1] - yi
+                        dz = cpos[s, 2] - zi
+                        lim = ri + crad[s]
+                        if dx * dx + dy * dy + dz * dz < lim * lim:
+                            j = ids[s]
+                            if mark[j] == i:
+                                continue
+                            if k < cap:
+                                buf[o + k] = j
+                            k += 1
+            counts[i] = k
 
 
 @njit(cache=True, parallel=True)

@@ -12,7 +12,12 @@ alone (tissue_forces, incl. the skin check), (b) one full FIRE iteration of equi
 (forces fused with the reductions and the skin check + velocity update + move +
 convergence/blow-up checks), averaged over 30 iterations; (c) the previous kernel
 (int64 merged list with per-entry rest/coefficient row, kernels.forces_csr) on the same
-tissue in the same run, for a before/after under the same machine load.
+tissue in the same run, for a before/after under the same machine load; (d) the
+previous round's two-pass neighbour-list builder and the previous bond step of
+make_tissue (cKDTree.query_pairs + lexsort CSR) in the same run; (e) follow_trajectory
+with a smooth 2 % radial dilation (the FE-like increment), 4 substeps x 10 relaxation
+steps, with the neighbour-list rebuild count (the skin check is relative to the
+prescribed motion; an absolute check would rebuild on every substep).
 Bonds: cutoff 1.5 (R_i + R_j), the default the lead is switching to.
 """
 import json
@@ -106,7 +111,21 @@ def main():
                              "count_error_pct": 100 * (len(pts) / PAPER_AGENTS - 1), "seed_s": t_seed,
                              "agents_per_s": len(pts) / t_seed, "make_tissue_s (morton sort + cKDTree bonds + CSR)": t_bond,
                              "seeded_and_bonded_s": t_seed + t_bond, "bonds": tissue.n_bonds}
-    del pts
+    # the previous bond step (cKDTree pairs + lexsorted CSR), same points, same load
+    from scipy.spatial import cKDTree
+    from ab_models.neighbours import pairs_to_csr
+    t1 = time.perf_counter()
+    pq = np.ascontiguousarray(pts[tissue.order])
+    pairs = cKDTree(pq).query_pairs(CUTOFF * 2.0 * R, output_type="ndarray").astype(np.int64)
+    dd = np.linalg.norm(pq[pairs[:, 0]] - pq[pairs[:, 1]], axis=1)
+    pairs = pairs[dd < CUTOFF * 2.0 * R]
+    pairs.sort(axis=1)
+    pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+    optr, onbr, _ = pairs_to_csr(len(pq), pairs, [np.full(len(pairs), 2 * R)])
+    res["vessel_seeding"]["previous_bond_step_s (cKDTree + lexsort CSR)"] = time.perf_counter() - t1
+    res["vessel_seeding"]["previous_bond_step_identical"] = bool(np.array_equal(optr, tissue.bond_ptr)
+                                                                 and np.array_equal(onbr, tissue.bond_nbr))
+    del pts, pq, pairs, dd, optr, onbr
     res["per_cell_seeding"] = bench_per_cell()
     field = ab.ForceField([0.05, 0, 0, 0, 0, 180.0])
     t2 = time.perf_counter()
@@ -133,6 +152,13 @@ def main():
     optr, onbr, orest, orow = merged_neighbour_list(tissue.positions, tissue.radius, nl.skin, tissue.bond_ptr,
                                                     tissue.bond_nbr, tissue.bond_rest, np.zeros(len(src), np.int64))
     t_nl_old = time.perf_counter() - t3
+    from ab_models.neighbours import tissue_neighbour_list, tissue_neighbour_list_2p
+    t4 = time.perf_counter()
+    tissue_neighbour_list_2p(tissue.positions, tissue.radius, nl.skin, tissue.bond_ptr, tissue.bond_nbr)
+    t_nl_2p = time.perf_counter() - t4
+    t4 = time.perf_counter()
+    tissue_neighbour_list(tissue.positions, tissue.radius, nl.skin, tissue.bond_ptr, tissue.bond_nbr)
+    t_nl_1p = time.perf_counter() - t4
     table = field.pair_table(1)
     old = []
     for _ in range(8):
@@ -150,10 +176,25 @@ def main():
     active = int(np.count_nonzero(bonded | (dd < tissue.radius[srcn] + tissue.radius[nl.nbr])) // 2)
     del srcn, dd, bonded, rows
     e = nl.n_entries
+    # follow_trajectory: smooth 2 % radial dilation (FE-like increment)
+    inc = np.zeros_like(tissue.positions)
+    inc[:, 1:] = 0.02 * tissue.positions[:, 1:]
+    builds0 = tissue._nlist.builds
+    trep = ab.follow_trajectory(tissue, field, inc, substeps=4, relax_iterations=10)
+    t_traj = trep.wall_s
+    traj = {"increment": "u = 0.02 (0, y, z) mm (2 % radial dilation)", "substeps": 4, "relax_iterations": 10,
+            "force_evaluations": trep.iterations + 4, "wall_s": t_traj,
+            "s_per_force_evaluation": t_traj / (trep.iterations + 4),
+            "neighbour_rebuilds": tissue._nlist.builds - builds0,
+            "rebuilds_with_absolute_skin_check (max |increment|/substeps > skin/2)":
+                int(4 * (np.sqrt((inc ** 2).sum(1).max()) / 4 > 0.5 * tissue._nlist.skin))}
+    res["follow_trajectory"] = traj
     res["force_step"] = {"agents": tissue.n_agents, "bond_cutoff": CUTOFF, "bonds": tissue.n_bonds,
                          "neighbour_entries (directed)": e, "undirected_pairs": e // 2,
                          "non_bonded_entries": int(nl.n_contact.sum()),
-                         "neighbour_list_build_s": t_nl,
+                         "neighbour_list_build_s (first, raw seeded state)": t_nl,
+                         "neighbour_list_build_s (after 30 FIRE iterations)": t_nl_1p,
+                         "previous_round_two_pass_neighbour_list_build_s (same state)": t_nl_2p,
                          "force_kernel_s": tforce,
                          "force_kernel_directed_evaluations_per_s": e / tforce,
                          "force_kernel_undirected_pairs_per_s": 0.5 * e / tforce,
