@@ -1,7 +1,9 @@
 """The agent tissue: structure of arrays, bonds in CSR, space-filling-curve order, I/O."""
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit, prange
 
 from ._atomic import atomic_path
 from .bonds import check_positions, check_radii
@@ -61,24 +63,40 @@ class Tissue:
         self._nlist = None
 
 
+@njit(cache=True, inline="always")
+def _spread(v):
+    v = v & np.uint64(0x1FFFFF)
+    v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+    v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+    v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+    v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+    v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
+    return v
+
+
+@njit(cache=True, parallel=True)
+def _morton_codes(p, lo, cell):
+    m = p.shape[0]
+    code = np.empty(m, np.uint64)
+    top = np.uint64(2 ** 21 - 1)
+    for i in prange(m):
+        c = np.uint64(0)
+        for a in range(3):
+            q = np.uint64(math.floor((p[i, a] - lo[a]) / cell))
+            if q > top:
+                q = top
+            c |= _spread(q) << np.uint64(a)
+        code[i] = c
+    return code
+
+
 def morton_order(positions, cell):
     """Permutation sorting points along a Morton (Z-order) curve of cubic cells of size
     ``cell`` mm (21 bits per axis)."""
     if positions.shape[0] == 0:
         return np.zeros(0, np.int64)
-    q = np.floor((positions - positions.min(axis=0)) / cell).astype(np.uint64)
-    q = np.minimum(q, np.uint64(2 ** 21 - 1))
-
-    def spread(v):
-        v = v & np.uint64(0x1FFFFF)
-        v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
-        v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
-        v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
-        v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
-        v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
-        return v
-
-    code = spread(q[:, 0]) | (spread(q[:, 1]) << np.uint64(1)) | (spread(q[:, 2]) << np.uint64(2))
+    p = np.ascontiguousarray(positions, np.float64)
+    code = _morton_codes(p, p.min(axis=0), float(cell))
     return np.argsort(code, kind="stable").astype(np.int64)
 
 

@@ -109,7 +109,7 @@ def main():
     t_bond = time.perf_counter() - t1
     res["vessel_seeding"] = {"min_distance_mm": d, "agents": len(pts), "paper_agents": PAPER_AGENTS,
                              "count_error_pct": 100 * (len(pts) / PAPER_AGENTS - 1), "seed_s": t_seed,
-                             "agents_per_s": len(pts) / t_seed, "make_tissue_s (morton sort + cKDTree bonds + CSR)": t_bond,
+                             "agents_per_s": len(pts) / t_seed, "make_tissue_s (morton sort + Numba cell-list bond CSR)": t_bond,
                              "seeded_and_bonded_s": t_seed + t_bond, "bonds": tissue.n_bonds}
     # the previous bond step (cKDTree pairs + lexsorted CSR), same points, same load
     from scipy.spatial import cKDTree
