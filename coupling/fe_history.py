@@ -194,6 +194,9 @@ def write_fe_history(path, history: FEHistory) -> None:
                 else:
                     f.attrs[key] = value
             f.attrs["package_version"] = history.package_version
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

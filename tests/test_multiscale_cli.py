@@ -81,3 +81,14 @@ def test_dry_run_describes_and_writes_nothing(tmp_path):
     assert "18432 hex cells" in res.stdout and "63936 dofs" in res.stdout
     assert "~1,767,269 of radius 0.015 mm" in res.stdout
     assert not out.exists()
+
+
+def test_atomic_files_get_ordinary_permissions(tmp_path):
+    import os
+    import stat
+
+    from multiscale.atomic import write_text
+    write_text(tmp_path / "a.txt", "x")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == 0o666 & ~mask
