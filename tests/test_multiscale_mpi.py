@@ -12,8 +12,9 @@ pytestmark = pytest.mark.mpi
 
 
 def _numbers(tree, prefix=""):
-    """Flatten the numeric leaves of a summary, leaving out wall times and the FE linear
-    solver's iteration counts (which depend on the partition)."""
+    """Flatten the numeric leaves of a summary, leaving out what measures cost rather than
+    result: wall times, timings, rank counts, peak memory and the FE linear solver's
+    counters (which depend on the partition)."""
     out = {}
     if isinstance(tree, dict):
         for k, v in tree.items():
@@ -22,7 +23,10 @@ def _numbers(tree, prefix=""):
         for i, v in enumerate(tree):
             out.update(_numbers(v, f"{prefix}[{i}]"))
     elif isinstance(tree, (int, float)) and not isinstance(tree, bool):
-        if not any(w in prefix for w in ("wall_s", "seconds", "krylov", "linear_iterations")):
+        parts = prefix.split(".")
+        cost = (parts[-1].endswith("_s") or "timings" in parts or "ranks" in parts or "peak_rss_mib" in parts
+                or any(w in prefix for w in ("krylov", "linear", "factoriz", "s_per_newton")))
+        if not cost:
             out[prefix] = float(tree)
     return out
 
