@@ -11,7 +11,6 @@ numerical trouble with exit status 3. Nothing written earlier is touched by a fa
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -66,8 +65,7 @@ def _parser() -> argparse.ArgumentParser:
 def _run(args) -> int:
     from mpi4py import MPI
 
-    from . import outdir
-    from .pipeline import run_scene
+    from .pipeline import run_staged
     from .scene import load_scene
 
     comm = MPI.COMM_WORLD
@@ -78,21 +76,8 @@ def _run(args) -> int:
             print(describe(scene))
         return 0
     out = args.out.resolve()
-    outdir.check_target(out, args.overwrite)
-    token = comm.bcast(f"{os.getpid()}" if comm.rank == 0 else None, root=0)
-    stage = outdir.staging_path(out, token)
+    summary = run_staged(scene, out, args.overwrite, comm=comm, progress=not args.no_progress)
     if comm.rank == 0:
-        outdir.make_staging(out, token)
-    comm.barrier()
-    try:
-        summary = run_scene(scene, stage, comm=comm, progress=not args.no_progress)
-    except BaseException:
-        if comm.rank == 0:
-            outdir.discard(stage)
-        raise
-    comm.barrier()
-    if comm.rank == 0:
-        outdir.commit(stage, out)
         _print_summary(summary, out)
     return 0
 

@@ -196,6 +196,34 @@ def run_scene(scene: dict, stage: Path, comm=None, progress: bool = True) -> dic
     return summary
 
 
+def run_staged(scene: dict, out: Path, overwrite: bool = False, comm=None, progress: bool = True) -> dict:
+    """Run the scene into a staging folder beside `out` and swap it in only when complete
+    (`multiscale.outdir`); a failed run leaves `out` as it was. Returns the summary."""
+    import os
+
+    from . import outdir
+    if comm is None:
+        from mpi4py import MPI
+        comm = MPI.COMM_WORLD
+    out = Path(out).resolve()
+    outdir.check_target(out, overwrite)
+    token = comm.bcast(str(os.getpid()) if comm.rank == 0 else None, root=0)
+    stage = outdir.staging_path(out, token)
+    if comm.rank == 0:
+        outdir.make_staging(out, token)
+    comm.barrier()
+    try:
+        summary = run_scene(scene, stage, comm=comm, progress=progress)
+    except BaseException:
+        if comm.rank == 0:
+            outdir.discard(stage)
+        raise
+    comm.barrier()
+    if comm.rank == 0:
+        outdir.commit(stage, out)
+    return summary
+
+
 def _agent_stage(scene: dict, stage: Path, fe_summary: dict, items: set, progress: bool) -> dict:
     import ab_models
     import coupling

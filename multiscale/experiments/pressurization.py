@@ -25,30 +25,6 @@ def scene_for(scale: str, ends: str, overrides: list[str]):
     return load_scene(name, [*overrides, f"loading.ends={ends}"])
 
 
-def run_case(scene: dict, out: Path, overwrite: bool, comm, progress: bool) -> dict:
-    import os
-
-    from multiscale import outdir
-    from multiscale.pipeline import run_scene
-
-    outdir.check_target(out, overwrite)
-    token = comm.bcast(str(os.getpid()) if comm.rank == 0 else None, root=0)
-    stage = outdir.staging_path(out, token)
-    if comm.rank == 0:
-        outdir.make_staging(out, token)
-    comm.barrier()
-    try:
-        summary = run_scene(scene, stage, comm=comm, progress=progress)
-    except BaseException:
-        if comm.rank == 0:
-            outdir.discard(stage)
-        raise
-    comm.barrier()
-    if comm.rank == 0:
-        outdir.commit(stage, out)
-    return summary
-
-
 def report_markdown(summaries: dict[str, dict], title: str) -> str:
     from multiscale.report import table_markdown
     lines = [f"# {title}", ""]
@@ -70,6 +46,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from multiscale.atomic import write_json, write_text
     from multiscale.cli import _input_errors, _numerical_errors
+    from multiscale.pipeline import run_staged
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--ends", choices=["fixed", "free", "both"], default="both")
@@ -86,8 +63,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for ends in cases:
             scene = scene_for(args.scale, ends, args.overrides)
-            summaries[ends] = run_case(scene, args.out / ends, args.overwrite, comm,
-                                       not args.no_progress)
+            summaries[ends] = run_staged(scene, args.out / ends, args.overwrite, comm,
+                                         not args.no_progress)
     except _input_errors() as exc:
         print(f"pressurization: error: {exc}", file=sys.stderr)
         return 2
