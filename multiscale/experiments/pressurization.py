@@ -25,7 +25,7 @@ def scene_for(scale: str, ends: str, overrides: list[str]):
     return load_scene(name, [*overrides, f"loading.ends={ends}"])
 
 
-def report_markdown(summaries: dict[str, dict], title: str) -> str:
+def report_markdown(summaries: dict[str, dict], title: str, out: Path | None = None) -> str:
     from multiscale.report import table_markdown
     lines = [f"# {title}", ""]
     for ends, s in summaries.items():
@@ -36,7 +36,9 @@ def report_markdown(summaries: dict[str, dict], title: str) -> str:
         lines += [f"Agents {s['ab']['agents']:,}, bonds {s['ab']['bonds']:,}; FE {s['fe']['cells']} "
                   f"cells, {s['fe']['dofs']} dofs, {s['fe']['newton_iterations']} Newton iterations; "
                   f"wall time FE {s['fe']['wall_s']:.1f} s, AB {s['ab']['wall_s']:.1f} s, "
-                  f"total {s['wall_s']:.1f} s. Heatmaps: [{ends}/heatmaps.png]({ends}/heatmaps.png).",
+                  f"total {s['wall_s']:.1f} s."
+                  + (f" Heatmaps: [{ends}/heatmaps.png]({ends}/heatmaps.png)."
+                     if out is not None and (out / ends / "heatmaps.png").exists() else ""),
                   ""]
     return "\n".join(lines)
 
@@ -73,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     if comm.rank == 0:
         title = f"Pressurisation to 100 mmHg, scale '{args.scale}'"
-        write_text(args.out / "report.md", report_markdown(summaries, title))
+        write_text(args.out / "report.md", report_markdown(summaries, title, args.out))
         write_json(args.out / "summaries.json", {"cases": summaries,
                                                  "wall_s": time.perf_counter() - t0})
         print((args.out / "report.md").read_text())
