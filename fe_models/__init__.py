@@ -1,0 +1,25 @@
+"""FE model of the artery wall (dolfinx): tube meshes, reduced-polynomial hyperelasticity,
+its calibration, the pressurisation with follower lumen pressure and the FE history.
+
+The semi-analytic tube solution and the calibration need no dolfinx; the names that do
+are imported on first use.
+"""
+
+from .errors import ConvergenceError, FEInputError
+from .exact import pressure_radius_curve, through_wall_stress, tube_inflation_exact
+
+_LAZY = {
+    "tube_mesh": "mesh", "read_mesh_file": "mesh", "tube_arrays": "mesh",
+    "read_mesh_arrays": "mesh", "run_pressurization": "run", "read_history": "history",
+    "PressurizedTube": "solver", "SolverOptions": "solver",
+}
+
+__all__ = ["ConvergenceError", "FEInputError", "tube_inflation_exact",
+           "pressure_radius_curve", "through_wall_stress", *_LAZY]
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

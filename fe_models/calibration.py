@@ -1,0 +1,349 @@
+"""Least-squares calibration of the reduced-polynomial coefficients C_i0.
+
+Data (either or both):
+
+* uniaxial circumferential Cauchy stress-stretch points from a CSV file with columns
+  ``stretch,stress_mpa`` (incompressible uniaxial tension:
+  sigma = 2 (l^2 - 1/l) W'(I1), I1 = l^2 + 2/l, linear in the C_i0);
+* tube-inflation targets: at lumen pressure P the deformed inner and/or outer radius of a
+  tube with given reference radii, ends "fixed" (plane strain) or "free" (zero axial
+  force), computed with ``fe_models.exact``.
+
+Residuals are relative: uniaxial (sigma_model - sigma) / max|sigma|, inflation
+(r_model - r) / r, each group weighted by 1/sqrt(points in the group) so that a long
+curve does not drown a single target. Optionally C_i0 >= 0 (bounded least squares) and
+a Tikhonov term ``regularization * |C_2..N / C10|^2`` against higher-order terms the
+data cannot determine. Starting values come from the linear problem (the uniaxial stress
+and the inflation pressure at a given deformed radius are both linear in the C_i0), then
+``scipy.optimize.least_squares`` minimises the radius-space residuals.
+
+The result is a JSON file (coefficients in MPa, model, bulk_shear_ratio, the data, the
+residual) that scenes refer to by path or, for the shipped ones in ``fe_models/data``,
+by name. ``main(argv)`` is the ``multiscale calibrate fe`` command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import datetime
+import json
+import math
+import os
+import pathlib
+import sys
+
+import numpy as np
+from scipy.optimize import least_squares, lsq_linear
+
+from .errors import FEInputError
+from .exact import pressure_basis, solve_inflation
+from .material import MAX_TERMS, MODEL, uniaxial_basis, uniaxial_cauchy
+
+# The paper's own FE result (Sect. 3): at 100 mmHg the inner radius goes 1.26 -> 1.47 mm
+# and the outer 2.32 -> 2.43 mm; read as constrained ends (plane strain), see docs.
+PAPER_TARGET = {"pressure_kpa": 13.332, "reference_inner_radius_mm": 1.26,
+                "reference_outer_radius_mm": 2.32, "inner_radius_mm": 1.47,
+                "outer_radius_mm": 2.43, "ends": "fixed"}
+
+
+@dataclasses.dataclass
+class InflationTarget:
+    pressure_mpa: float
+    reference_inner_radius_mm: float
+    reference_outer_radius_mm: float
+    inner_radius_mm: float | None = None
+    outer_radius_mm: float | None = None
+    ends: str = "fixed"
+
+    def validate(self):
+        for k in ("pressure_mpa", "reference_inner_radius_mm", "reference_outer_radius_mm"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v > 0):
+                raise FEInputError(f"inflation target: {k} must be positive, got {v}")
+        if not self.reference_inner_radius_mm < self.reference_outer_radius_mm:
+            raise FEInputError("inflation target: reference inner radius must be smaller "
+                               "than the outer radius")
+        if self.inner_radius_mm is None and self.outer_radius_mm is None:
+            raise FEInputError("inflation target: give the deformed inner and/or outer radius")
+        for k in ("inner_radius_mm", "outer_radius_mm"):
+            v = getattr(self, k)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise FEInputError(f"inflation target: {k} must be positive, got {v}")
+        if self.ends not in ("fixed", "free"):
+            raise FEInputError(f"inflation target: ends must be 'fixed' or 'free', "
+                               f"got {self.ends!r}")
+        return self
+
+    def as_dict(self):
+        d = dataclasses.asdict(self)
+        d["pressure_kpa"] = float(f"{d.pop('pressure_mpa') * 1e3:.12g}")
+        return d
+
+
+def read_uniaxial_csv(path):
+    """(stretch, stress_mpa) arrays from a CSV file with those two columns."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise FEInputError(f"uniaxial data file {str(path)!r} does not exist")
+    try:
+        with open(path, newline="") as f:
+            table = [row for row in csv.reader(f) if row and any(c.strip() for c in row)]
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise FEInputError(f"uniaxial data file {str(path)!r} cannot be read: {exc}") from None
+    fields = [c.strip() for c in table[0]] if table else []
+    missing = [c for c in ("stretch", "stress_mpa") if c not in fields]
+    if missing:
+        raise FEInputError(f"uniaxial data file {str(path)!r} lacks column(s) "
+                           f"{', '.join(missing)} (has: {', '.join(fields) or 'none'})")
+    i_l, i_s = fields.index("stretch"), fields.index("stress_mpa")
+    try:
+        lam = np.array([float(row[i_l]) for row in table[1:]])
+        sig = np.array([float(row[i_s]) for row in table[1:]])
+    except (IndexError, ValueError) as exc:
+        raise FEInputError(f"uniaxial data file {str(path)!r} has a missing or non-numeric "
+                           f"entry ({exc})") from None
+    if len(lam) == 0:
+        raise FEInputError(f"uniaxial data file {str(path)!r} has no data rows")
+    if not (np.all(np.isfinite(lam)) and np.all(np.isfinite(sig)) and np.all(lam > 0)):
+        raise FEInputError(f"uniaxial data file {str(path)!r}: stretches must be positive "
+                           "and all values finite")
+    return lam, sig
+
+
+@dataclasses.dataclass
+class FitResult:
+    coefficients: np.ndarray
+    residuals: np.ndarray
+    residual_norm: float
+    uniaxial_model: np.ndarray | None
+    inflation_model: list
+    message: str
+
+
+def _initial_guess(n, uniaxial, targets, nonnegative):
+    rows, rhs = [], []
+    if uniaxial is not None:
+        lam, sig = uniaxial
+        scale = np.max(np.abs(sig)) or 1.0
+        w = 1.0 / math.sqrt(len(lam))
+        rows.append(w * uniaxial_basis(lam, n) / scale)
+        rhs.append(w * sig / scale)
+    for t in targets:
+        Ri, Ro = t.reference_inner_radius_mm, t.reference_outer_radius_mm
+        for ri in _target_inner_radii(t):
+            rows.append(pressure_basis(Ri, Ro, ri, 1.0, n)[None, :] / t.pressure_mpa)
+            rhs.append(np.array([1.0]))
+    A, b = np.vstack(rows), np.concatenate(rhs)
+    # a little ridge keeps the start well defined when the data cannot fix all terms
+    ridge = 1e-8 * np.linalg.norm(A) * np.eye(n)
+    A2, b2 = np.vstack([A, ridge]), np.concatenate([b, np.zeros(n)])
+    lb = np.zeros(n) if nonnegative else np.full(n, -np.inf)
+    lb[0] = max(lb[0], 1e-9)
+    c0 = lsq_linear(A2, b2, bounds=(lb, np.full(n, np.inf))).x
+    return c0
+
+
+def _target_inner_radii(t):
+    """Deformed inner radii that reproduce each radius target under plane strain (for the
+    linear starting guess): the outer target maps to an inner radius by incompressibility."""
+    Ri, Ro = t.reference_inner_radius_mm, t.reference_outer_radius_mm
+    out = []
+    if t.inner_radius_mm is not None:
+        out.append(t.inner_radius_mm)
+    if t.outer_radius_mm is not None:
+        ri2 = t.outer_radius_mm ** 2 - (Ro ** 2 - Ri ** 2)
+        if ri2 > 0:
+            out.append(math.sqrt(ri2))
+    return out
+
+
+def fit(n_terms, uniaxial=None, targets=(), nonnegative=False, regularization=0.0):
+    """Fit C_i0, i = 1..n_terms; returns a FitResult."""
+    if not (isinstance(n_terms, int) and 1 <= n_terms <= MAX_TERMS):
+        raise FEInputError(f"number of terms must be 1..{MAX_TERMS}, got {n_terms!r}")
+    targets = [t.validate() for t in targets]
+    if uniaxial is None and not targets:
+        raise FEInputError("calibration needs uniaxial data and/or inflation targets")
+    if not (math.isfinite(regularization) and regularization >= 0):
+        raise FEInputError(f"regularization must be >= 0, got {regularization}")
+    n = n_terms
+    c0 = _initial_guess(n, uniaxial, targets, nonnegative)
+    n_inflation = sum((t.inner_radius_mm is not None) + (t.outer_radius_mm is not None)
+                      for t in targets)
+    w_inf = 1.0 / math.sqrt(n_inflation) if n_inflation else 0.0
+
+    def model_radii(c):
+        out = []
+        for t in targets:
+            try:
+                ri, ro, lz = solve_inflation(c, t.reference_inner_radius_mm,
+                                             t.reference_outer_radius_mm, t.pressure_mpa,
+                                             t.ends)
+            except (ValueError, ZeroDivisionError, OverflowError):
+                ri = ro = lz = float("nan")
+            out.append((ri, ro, lz))
+        return out
+
+    def residuals(c):
+        res = []
+        if uniaxial is not None:
+            lam, sig = uniaxial
+            scale = np.max(np.abs(sig)) or 1.0
+            res.append((uniaxial_cauchy(c, lam) - sig) / scale / math.sqrt(len(lam)))
+        for t, (ri, ro, _) in zip(targets, model_radii(c)):
+            for model, target in ((ri, t.inner_radius_mm), (ro, t.outer_radius_mm)):
+                if target is not None:
+                    v = (model - target) / target if math.isfinite(model) else 10.0
+                    res.append(np.array([w_inf * v]))
+        if regularization > 0 and n > 1:
+            res.append(math.sqrt(regularization) * np.asarray(c[1:]) / abs(c[0]))
+        return np.concatenate(res)
+
+    lb = np.zeros(n) if nonnegative else np.full(n, -np.inf)
+    lb[0] = 1e-9
+    c0 = np.maximum(c0, lb + 1e-12)
+    if targets:
+        sol = least_squares(residuals, c0, bounds=(lb, np.full(n, np.inf)), x_scale="jac",
+                            xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000)
+        c, msg = sol.x, sol.message
+    else:
+        c, msg = c0, "linear least squares"
+    r = residuals(c)
+    uni = uniaxial_cauchy(c, uniaxial[0]) if uniaxial is not None else None
+    infl = [dict(t.as_dict(), model_inner_radius_mm=ri, model_outer_radius_mm=ro,
+                 model_axial_stretch=lz) for t, (ri, ro, lz) in zip(targets, model_radii(c))]
+    return FitResult(coefficients=np.asarray(c), residuals=r,
+                     residual_norm=float(np.linalg.norm(r)), uniaxial_model=uni,
+                     inflation_model=infl, message=str(msg))
+
+
+def calibration_record(result, name, bulk_shear_ratio, uniaxial_source=None, uniaxial=None,
+                       nonnegative=False, regularization=0.0, note=""):
+    rec = {
+        "name": name,
+        "model": MODEL,             # N = 1 is the neo-Hookean special case
+        "n_terms": int(len(result.coefficients)),
+        "coefficients_mpa": [float(c) for c in result.coefficients],
+        "bulk_shear_ratio": float(bulk_shear_ratio),
+        "units": "MPa",
+        "data": {},
+        "fit": {"residual_norm": result.residual_norm,
+                "residuals": [float(v) for v in result.residuals],
+                "nonnegative": bool(nonnegative), "regularization": float(regularization),
+                "optimizer": result.message},
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    }
+    if note:
+        rec["note"] = note
+    if uniaxial is not None:
+        lam, sig = uniaxial
+        rec["data"]["uniaxial"] = {"source": str(uniaxial_source),
+                                   "stretch": [float(v) for v in lam],
+                                   "stress_mpa": [float(v) for v in sig],
+                                   "model_stress_mpa": [float(v) for v in result.uniaxial_model]}
+    if result.inflation_model:
+        rec["data"]["inflation"] = result.inflation_model
+    return rec
+
+
+def write_json_atomic(path, data):
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        tmp.write_text(json.dumps(data, indent=2) + "\n")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+PAPER_NOTE = (
+    "Paper target (Sect. 3): at 13.332 kPa the FE inner radius 1.26 -> 1.47 mm, outer "
+    "2.32 -> 2.43 mm, read as constrained ends (plane strain). In an incompressible "
+    "plane-strain tube the outer radius follows from the inner one "
+    "(ro^2 = ri^2 + Ro^2 - Ri^2, 1.47 -> 2.4404), so the two radii carry one number's "
+    "worth of information: N = 1 (neo-Hookean C10) is the well-posed fit; more terms "
+    "would be fixed only by the regularisation.")
+
+
+def build_parser():
+    p = argparse.ArgumentParser(
+        prog="multiscale calibrate fe",
+        description="Fit reduced-polynomial C_i0 to uniaxial stress-stretch data and/or "
+                    "tube-inflation radius targets; write a calibration JSON.")
+    p.add_argument("--out", required=True, help="calibration JSON to write")
+    p.add_argument("--terms", type=int, default=None,
+                   help="N, the number of terms C_10..C_N0 (1..6; default 1 for radius "
+                        "targets alone, 6 with uniaxial data)")
+    p.add_argument("--uniaxial", metavar="CSV",
+                   help="uniaxial circumferential data, columns stretch,stress_mpa")
+    p.add_argument("--paper", action="store_true",
+                   help="add the paper's target: 13.332 kPa, Ri 1.26 -> 1.47, "
+                        "Ro 2.32 -> 2.43 mm, fixed ends")
+    p.add_argument("--pressure-kpa", type=float, help="pressure of one inflation target")
+    p.add_argument("--reference-radii", type=float, nargs=2, metavar=("RI", "RO"),
+                   help="reference inner and outer radius (mm) of the inflation target")
+    p.add_argument("--inner-radius", type=float, help="deformed inner radius target (mm)")
+    p.add_argument("--outer-radius", type=float, help="deformed outer radius target (mm)")
+    p.add_argument("--ends", choices=("fixed", "free"), default="fixed",
+                   help="end condition of the inflation target (default fixed)")
+    p.add_argument("--nonnegative", action="store_true", help="constrain C_i0 >= 0")
+    p.add_argument("--regularization", type=float, default=0.0,
+                   help="Tikhonov weight on C_2..N relative to C10 (default 0)")
+    p.add_argument("--bulk-shear-ratio", type=float, default=1000.0,
+                   help="kappa/mu stored with the fit (default 1000)")
+    p.add_argument("--name", default=None, help="name stored in the file")
+    return p
+
+
+def main(argv=None):
+    """``multiscale calibrate fe ...``; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        targets = []
+        if args.paper:
+            t = PAPER_TARGET
+            targets.append(InflationTarget(t["pressure_kpa"] * 1e-3,
+                                           t["reference_inner_radius_mm"],
+                                           t["reference_outer_radius_mm"],
+                                           t["inner_radius_mm"], t["outer_radius_mm"],
+                                           t["ends"]))
+        if args.pressure_kpa is not None or args.inner_radius is not None \
+                or args.outer_radius is not None:
+            if args.pressure_kpa is None or args.reference_radii is None:
+                raise FEInputError("an inflation target needs --pressure-kpa and "
+                                   "--reference-radii")
+            targets.append(InflationTarget(args.pressure_kpa * 1e-3, *args.reference_radii,
+                                           args.inner_radius, args.outer_radius, args.ends))
+        uniaxial = read_uniaxial_csv(args.uniaxial) if args.uniaxial else None
+        n = args.terms if args.terms is not None else (6 if uniaxial is not None else 1)
+        if not (math.isfinite(args.bulk_shear_ratio) and args.bulk_shear_ratio > 0):
+            raise FEInputError("--bulk-shear-ratio must be positive")
+        result = fit(n, uniaxial, targets, args.nonnegative, args.regularization)
+        name = args.name or pathlib.Path(args.out).stem
+        rec = calibration_record(result, name, args.bulk_shear_ratio, args.uniaxial,
+                                 uniaxial, args.nonnegative, args.regularization,
+                                 PAPER_NOTE if args.paper else "")
+        write_json_atomic(args.out, rec)
+    except FEInputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"error: cannot write {args.out}: {exc}", file=sys.stderr)
+        return 2
+    coeffs = ", ".join(f"{c:.6g}" for c in rec["coefficients_mpa"])
+    print(f"calibration {name}: C_i0 = [{coeffs}] MPa, residual {result.residual_norm:.3e} "
+          f"-> {args.out}")
+    for t in result.inflation_model:
+        print(f"  {t['pressure_kpa']:.4g} kPa ({t['ends']} ends): inner "
+              f"{t['model_inner_radius_mm']:.4f} mm (target {t['inner_radius_mm']}), outer "
+              f"{t['model_outer_radius_mm']:.4f} mm (target {t['outer_radius_mm']})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

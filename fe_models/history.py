@@ -1,0 +1,204 @@
+"""The FE history (``fe_history.h5``) and the ParaView output (``fe.xdmf``).
+
+``fe_history.h5`` layout (mm, N, MPa; node and cell order = the input order of the
+generator or mesh file, identical for any number of MPI ranks)::
+
+    /mesh/nodes                 (N,3) float64  reference coordinates
+    /mesh/cells                 (E,8) int64    hexahedra, dolfinx tensor-product order
+    /steps/load                 (S,)  float64  load factor; 0.0 (reference) ... 1.0
+    /steps/pressure_mpa         (S,)  float64
+    /steps/displacement         (S,N,3) float64
+    /steps/inner_radius_mm      (S,)  mean radius of the deformed lumen nodes
+    /steps/outer_radius_mm      (S,)  mean radius of the deformed outer-surface nodes
+    /cells/stress               (E,3,3) final Cauchy stress at the cell centre (Cartesian)
+    /cells/stress_cylindrical   (E,3) [circumferential, radial, axial] at the cell centre
+    /cells/centre_deformed      (E,3) deformed cell centre
+    attributes: units, ends, sector, pressure_mpa, material (JSON), scene (JSON),
+                package_version
+
+Everything is gathered once per load step to rank 0, which writes the file under a
+temporary name and renames it, so a reader never sees a half-written history.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import shutil
+
+import numpy as np
+
+HISTORY_NAME = "fe_history.h5"
+XDMF_NAME = "fe.xdmf"
+
+
+def package_version():
+    try:
+        import importlib.metadata as md
+        return md.version("multiscale-artery")
+    except Exception:
+        return "unknown"
+
+
+def cylindrical_components(stress, points):
+    """[circumferential, radial, axial] normal components of Cartesian stresses (E,3,3)
+    at points (E,3); the axis is x, theta = atan2(z, y)."""
+    stress = np.asarray(stress, dtype=float)
+    points = np.asarray(points, dtype=float)
+    r = np.hypot(points[:, 1], points[:, 2])
+    r = np.where(r > 0, r, 1.0)
+    e_r = np.stack([np.zeros_like(r), points[:, 1] / r, points[:, 2] / r], axis=1)
+    e_t = np.stack([np.zeros_like(r), -points[:, 2] / r, points[:, 1] / r], axis=1)
+    s_tt = np.einsum("ei,eij,ej->e", e_t, stress, e_t)
+    s_rr = np.einsum("ei,eij,ej->e", e_r, stress, e_r)
+    return np.stack([s_tt, s_rr, stress[:, 0, 0]], axis=1)
+
+
+class Gatherer:
+    """Collects nodal and cell-wise values of a distributed problem on rank 0, in input
+    order. Built once; each call is one gather."""
+
+    def __init__(self, femesh, V):
+        from . import compat
+
+        mesh = femesh.mesh
+        self.comm = mesh.comm
+        self.num_nodes, self.num_cells = femesh.num_nodes, femesh.num_cells
+        gdm = compat.geometry_dofmap(mesh)
+        cdm = compat.cell_dofs(V)
+        n_nodes_local = mesh.geometry.x.shape[0]
+        node_to_dof = np.full(n_nodes_local, -1, dtype=np.int64)
+        node_to_dof[gdm.ravel()] = cdm.ravel()
+        # owned nodes = nodes whose dof is owned (P1 dofs and nodes share ownership)
+        n_owned_dofs = V.dofmap.index_map.size_local
+        owned = np.flatnonzero((node_to_dof >= 0) & (node_to_dof < n_owned_dofs))
+        self._node_dof = node_to_dof[owned]
+        self._node_input = compat.input_global_indices(mesh)[owned]
+        n_cells = mesh.topology.index_map(3).size_local
+        self._n_cells_owned = n_cells
+        self._cell_input = compat.original_cell_index(mesh)[:n_cells]
+        self._node_count = self.comm.allreduce(len(owned))
+
+    def _gather(self, index, values, total, shape):
+        parts = self.comm.gather((index, values), root=0)
+        if self.comm.rank != 0:
+            return None
+        out = np.full((total,) + shape, np.nan)
+        seen = np.zeros(total, dtype=bool)
+        for idx, val in parts:
+            out[idx] = val
+            seen[idx] = True
+        if not seen.all():
+            raise RuntimeError(f"gather incomplete: {np.count_nonzero(~seen)} of {total} "
+                               "entries missing")
+        return out
+
+    def nodal(self, u):
+        """(N,3) values of a P1 vector function at the input nodes (rank 0, else None)."""
+        vals = u.x.array.reshape(-1, 3)[self._node_dof]
+        return self._gather(self._node_input, vals, self.num_nodes, (3,))
+
+    def cellwise(self, f, shape):
+        """(E,)+shape values of a DG0 function, input cell order (rank 0, else None)."""
+        from . import compat
+
+        size = int(np.prod(shape))
+        dofs = compat.cell_dofs(f.function_space, 1)[: self._n_cells_owned, 0]
+        vals = f.x.array.reshape(-1, size)[dofs].reshape((-1,) + tuple(shape))
+        return self._gather(self._cell_input, vals, self.num_cells, tuple(shape))
+
+
+def surface_radii(nodes, displacement, inner_radius, outer_radius, tol):
+    """Mean deformed radius of the reference lumen and outer-surface nodes."""
+    r0 = np.hypot(nodes[:, 1], nodes[:, 2])
+    inner = np.abs(r0 - inner_radius) < tol
+    outer = np.abs(r0 - outer_radius) < tol
+    X = nodes + displacement
+    r = np.hypot(X[:, 1], X[:, 2])
+    return float(r[inner].mean()), float(r[outer].mean())
+
+
+def _tmp_name(path):
+    path = pathlib.Path(path)
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+def write_history(path, *, nodes, cells, loads, pressures, displacements, inner_radii,
+                  outer_radii, stress, stress_cylindrical, centre_deformed, attrs):
+    """Write fe_history.h5 atomically (call on one rank only)."""
+    import h5py
+
+    path = pathlib.Path(path)
+    tmp = _tmp_name(path)
+    try:
+        with h5py.File(tmp, "w") as h:
+            g = h.create_group("mesh")
+            g["nodes"] = np.asarray(nodes, dtype=np.float64)
+            g["cells"] = np.asarray(cells, dtype=np.int64)
+            g = h.create_group("steps")
+            g["load"] = np.asarray(loads, dtype=np.float64)
+            g["pressure_mpa"] = np.asarray(pressures, dtype=np.float64)
+            g.create_dataset("displacement", data=np.asarray(displacements, dtype=np.float64),
+                             chunks=(1,) + np.shape(displacements)[1:])
+            g["inner_radius_mm"] = np.asarray(inner_radii, dtype=np.float64)
+            g["outer_radius_mm"] = np.asarray(outer_radii, dtype=np.float64)
+            g = h.create_group("cells")
+            g["stress"] = np.asarray(stress, dtype=np.float64)
+            g["stress_cylindrical"] = np.asarray(stress_cylindrical, dtype=np.float64)
+            g["centre_deformed"] = np.asarray(centre_deformed, dtype=np.float64)
+            for key, value in attrs.items():
+                h.attrs[key] = value if not isinstance(value, (dict, list)) else json.dumps(value)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def read_history(path):
+    """fe_history.h5 as a dict of arrays (and ``attrs``)."""
+    import h5py
+
+    out = {}
+    with h5py.File(path, "r") as h:
+        for group in ("mesh", "steps", "cells"):
+            for key, ds in h[group].items():
+                out[f"{group}/{key}"] = ds[()]
+        out["attrs"] = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in h.attrs.items()}
+    return out
+
+
+def write_xdmf(out_dir, mesh, u, steps, cell_functions):
+    """fe.xdmf (+ fe.h5): displacement at each (load, local array) of ``steps`` and the
+    final cell functions. Collective; written in a temporary directory and moved into
+    ``out_dir`` (the XDMF file refers to its HDF5 file by name, so names are kept)."""
+    from . import compat
+
+    comm = mesh.comm
+    out_dir = pathlib.Path(out_dir)
+    tmpdir = out_dir / f".fe_xdmf.tmp-{comm.bcast(os.getpid(), root=0)}"
+    if comm.rank == 0:
+        tmpdir.mkdir(parents=True, exist_ok=True)
+    comm.barrier()
+    current = u.x.array.copy()
+    try:
+        with compat.XDMFFile(comm, str(tmpdir / XDMF_NAME), "w") as xdmf:
+            xdmf.write_mesh(mesh)
+            for load, values in steps:
+                u.x.array[:] = values
+                xdmf.write_function(u, float(load))
+            last = float(steps[-1][0]) if steps else 0.0
+            for f in cell_functions:
+                xdmf.write_function(f, last)
+        comm.barrier()
+        if comm.rank == 0:
+            h5 = pathlib.Path(XDMF_NAME).with_suffix(".h5").name
+            os.replace(tmpdir / h5, out_dir / h5)
+            os.replace(tmpdir / XDMF_NAME, out_dir / XDMF_NAME)
+    finally:
+        u.x.array[:] = current
+        comm.barrier()
+        if comm.rank == 0:
+            shutil.rmtree(tmpdir, ignore_errors=True)
+    return out_dir / XDMF_NAME
