@@ -51,7 +51,7 @@ def _int_range(lo, hi):
 
 _ENDS = _choice("fixed", "free")
 _SECTOR = _choice("full", "quarter")
-_LINEAR = _choice("auto", "gamg", "mumps")
+_LINEAR = _choice("auto", "lagged_lu", "mumps", "gamg", "hypre")
 _SEEDING = _choice("per_cell", "global")
 _REST = _choice("contact", "initial")
 _VOLUME = _choice("tissue", "sphere")
@@ -98,8 +98,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                             "run stops with an error.", *_int_range(0, 30)),
     },
     "solver": {
-        "linear": Key("auto", str, "-", "Linear solver: 'auto', 'gamg' (CG + GAMG), 'mumps' (LU).",
-                      *_LINEAR),
+        "linear": Key("auto", str, "-", "Linear solver: 'auto' (lagged_lu below 1.5M dofs, else "
+                      "gamg), 'lagged_lu' (GMRES preconditioned by a reused MUMPS LU), 'mumps' "
+                      "(fresh LU each iteration), 'gamg' / 'hypre' (GMRES + AMG).", *_LINEAR),
         "newton_rtol": Key(1e-9, float, "-", "Newton relative residual tolerance.", _positive, "> 0"),
         "newton_atol": Key(1e-12, float, "N", "Newton absolute residual tolerance.", _positive, "> 0"),
         "max_newton_iterations": Key(30, int, "-", "Newton iterations per step before cutback.",
