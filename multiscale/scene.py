@@ -49,6 +49,7 @@ def _int_range(lo, hi):
     return (lambda v: lo <= v <= hi), f"{lo} <= value <= {hi}"
 
 
+_LAYER_KEYS = {"name", "outer_radius_mm", "calibration", "coefficients_mpa", "bulk_shear_ratio"}
 _ENDS = _choice("fixed", "free")
 _SECTOR = _choice("full", "quarter")
 _LINEAR = _choice("auto", "lagged_lu", "mumps", "gamg", "hypre")
@@ -86,6 +87,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                 "`calibration`.", lambda v: len(v) <= 6, "at most 6 numbers"),
         "bulk_shear_ratio": Key(1000.0, float, "-", "kappa / mu with mu = 2 C10; D1 = 2/kappa.",
                                 _positive, "> 0"),
+        "layers": Key([], list, "-", "Per-layer coefficient sets, inner to outer, as "
+                      "[[material.layers]] tables: name, outer_radius_mm (reference radius where "
+                      "the layer ends; not on the last), calibration or coefficients_mpa, "
+                      "bulk_shear_ratio. Empty: one material for the whole wall.",
+                      lambda v: all(isinstance(x, dict) and set(x) <= _LAYER_KEYS for x in v),
+                      "tables with keys " + ", ".join(sorted(_LAYER_KEYS))),
     },
     "loading": {
         "pressure_kpa": Key(13.332, float, "kPa", "Lumen pressure at the end of the ramp "

@@ -76,3 +76,14 @@ def test_readme_key_table_is_current():
     from pathlib import Path
     readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
     assert markdown_table() in readme, "README scene-key table is stale: paste `multiscale keys`"
+
+
+def test_material_layers_are_tables_with_known_keys(tmp_path):
+    good = write(tmp_path, "[[material.layers]]\nname = 'intima'\nouter_radius_mm = 1.4\n"
+                           "coefficients_mpa = [0.02]\n[[material.layers]]\nname = 'media'\n"
+                           "calibration = 'media_paper'\n")
+    scene = load_scene(good)
+    assert [l["name"] for l in scene["material"]["layers"]] == ["intima", "media"]
+    bad = write(tmp_path, "[[material.layers]]\nname = 'intima'\nstiffness = 3\n")
+    with pytest.raises(SceneError, match="material.layers"):
+        load_scene(bad)
