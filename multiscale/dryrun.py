@@ -59,7 +59,7 @@ def estimate(scene: dict) -> dict:
     if fe["dofs"]:
         fe_s = fe["dofs"] * r["fe_seconds_per_newton_per_dof"] * r["newton_iterations_per_step"] * steps
     ab_s = agents * r["ab_seconds_per_agent"]
-    mem = agents * r["bytes_per_agent"]
+    mem = r.get("base_bytes", 0.0) + agents * r["bytes_per_agent"]
     return {"fe": fe, "agents": agents, "bonds": bonds, "load_steps": steps,
             "outputs": items, "fe_seconds": fe_s, "ab_seconds": ab_s,
             "memory_gib": mem / 2**30, "rates_from": r["source"]}

@@ -5,7 +5,8 @@
 Reads the summaries of finished runs (the pressurisation experiment's summaries.json or
 single summary.json files) and writes results/cost_model.json: FE seconds per Newton
 iteration and dof, AB seconds per agent, bonds per agent and peak memory per agent, each the
-mean over the runs given, with the runs' sizes and the commit they were measured at.
+mean over the runs given (peak memory as base + per-agent slope when the runs differ in
+size), with the runs' sizes and the commit they were measured at.
 """
 from __future__ import annotations
 
@@ -36,6 +37,13 @@ def rates(summaries: list[dict]) -> dict:
                      "dofs": s["fe"]["dofs"], "wall_s": s["wall_s"]} for s in summaries]}
     if mem:
         out["bytes_per_agent"] = mean(mem)
+        agents = [s["ab"]["agents"] for s in summaries if "peak_rss_mib" in s]
+        if len(set(agents)) > 1:
+            # peak memory = base (interpreter, dolfinx, FE) + per agent: least squares
+            import numpy as np
+            rss = [s["peak_rss_mib"] * 2**20 for s in summaries if "peak_rss_mib" in s]
+            slope, base = np.polyfit(agents, rss, 1)
+            out["bytes_per_agent"], out["base_bytes"] = float(slope), float(base)
     return out
 
 
