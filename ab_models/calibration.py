@@ -162,8 +162,10 @@ def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=
     H, G = [], []
     xl = None
     prev = 1.0
-    unit = [ForceField(np.eye(6)[k], B=field.B, rest_length=field.rest_length) for k in range(6)]
-    rep_only = ForceField(np.zeros(6), B=field.B, rest_length=field.rest_length)
+    unit = [ForceField(np.eye(6)[k], B=field.B, rest_length=field.rest_length,
+                       bond_compression=field.bond_compression) for k in range(6)]
+    rep_only = ForceField(np.zeros(6), B=field.B, rest_length=field.rest_length,
+                          bond_compression=field.bond_compression)
     for j, lam in enumerate(stretches):
         if j == 0:
             if abs(lam - 1.0) > 1e-12:
@@ -214,10 +216,12 @@ def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=
 
 def calibrate(target_stretch, target_stress, size=(0.5, 0.3, 0.3), radius=0.015, min_distance=None,
               cutoff=1.5, seed=0, B=0.2, rest_length="contact", initial=(0.05, 0, 0, 0, 0, 180.0),
-              stretches=None, max_fits=6, tol=1e-3, log=None, mode="uniaxial"):
+              stretches=None, max_fits=6, tol=1e-3, log=None, mode="uniaxial", bond_compression="none"):
     """Fit bond coefficients c_1..c_6 >= 0 (MPa) so that the block's uniaxial curve matches
-    the target (arrays of stretch and Cauchy stress, MPa, interpolated linearly). Returns a
-    result dict (coefficients, curves, RMS error, history)."""
+    the target (arrays of stretch and Cauchy stress, MPa, interpolated linearly). The
+    bond force is linear in c_k for either ``bond_compression`` mode ("none" or "odd", see
+    ForceField), so each fit is one non-negative least-squares solve. Returns a result
+    dict (coefficients, curves, RMS error, history)."""
     lam_t = np.asarray(target_stretch, float)
     sig_t = np.asarray(target_stress, float)
     if stretches is None:
@@ -235,7 +239,7 @@ def calibrate(target_stretch, target_stress, size=(0.5, 0.3, 0.3), radius=0.015,
     best = None
     t0 = time.perf_counter()
     for it in range(max_fits):
-        field = ForceField(c, B=B, rest_length=rest_length)
+        field = ForceField(c, B=B, rest_length=rest_length, bond_compression=bond_compression)
         res = run_uniaxial(block, field, stretches, tol=tol, basis=True, mode=mode)
         stress = np.asarray(res["stress_mpa"])
         rms = float(np.sqrt(np.mean((stress - target) ** 2)))
@@ -254,6 +258,7 @@ def calibrate(target_stretch, target_stress, size=(0.5, 0.3, 0.3), radius=0.015,
         c = sol / scale
     rms, c, res = best
     return {"coefficients_mpa": c.tolist(), "B_mpa": B, "rest_length": rest_length, "mode": mode,
+            "bond_compression": bond_compression,
             "stretch": res["stretch"], "target_stress_mpa": target.tolist(), "block_stress_mpa": res["stress_mpa"],
             "virial_volume_xx_mpa": res["virial_volume_xx_mpa"], "virial_sphere_xx_mpa": res["virial_sphere_xx_mpa"],
             "virial_bound_mpa": res["virial_bound_mpa"], "area_mm2": res["area_mm2"], "force_n": res["force_n"],
@@ -297,6 +302,9 @@ def main(argv=None):
     ap.add_argument("--max-fits", type=int, default=6)
     ap.add_argument("--tol", type=float, default=1e-3, help="equilibrium tolerance (x characteristic force)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--bond-compression", default="none", choices=["none", "odd"],
+                    help="none: bonds act in tension only (paper eq. 2); odd: they also push when "
+                         "shorter than their rest length (odd extension of the polynomial)")
     ap.add_argument("--mode", default="uniaxial", choices=sorted(TARGETS),
                     help="virtual test: uniaxial (lateral faces free), plane_strain (z faces held, y "
                          "free) or pure_shear (z held, y carried to 1/lambda: the incompressible "
@@ -328,7 +336,8 @@ def main(argv=None):
                         cutoff=args.cutoff, seed=args.seed, B=args.b,
                         rest_length="contact" if args.rest_length == "contact" else "tissue",
                         stretches=stretches, max_fits=args.max_fits, tol=args.tol,
-                        log=lambda s: print(s, file=sys.stderr), mode=args.mode)
+                        log=lambda s: print(s, file=sys.stderr), mode=args.mode,
+                        bond_compression=args.bond_compression)
     except ABInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

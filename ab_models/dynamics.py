@@ -89,7 +89,7 @@ def _kernel_call(tissue, field, nl, out, stats, v, mobile):
     kern = kernels.forces_nl_fast if fast else kernels.forces_nl
     part = np.zeros((kernels.NCHUNK, 5))
     kern(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest, tissue.layer, table,
-         int(nl.n_layers), field.B, field.contact_rest, nl.uniform, stats, v, mobile, nl.x0, out, part)
+         int(nl.n_layers), field.B, field.contact_rest, field.compress, nl.uniform, stats, v, mobile, nl.x0, out, part)
     return part
 
 
@@ -130,7 +130,7 @@ def tissue_virial_stress(tissue, field, volume=None):
     out = np.empty((tissue.n_agents, 3, 3))
     kernels.virial_nl(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest,
                       tissue.layer, field.pair_table(nl.n_layers), int(nl.n_layers), field.B, field.contact_rest,
-                      vol, out)
+                      field.compress, vol, out)
     return out
 
 

@@ -7,6 +7,7 @@ from . import kernels
 from .errors import ABInputError
 
 REST_MODES = ("contact", "tissue", "initial")
+COMPRESSION_MODES = ("none", "odd")
 
 
 def validate_coefficients(coefficients, name="coefficients"):
@@ -38,10 +39,15 @@ class ForceField:
     * ``rest_length``: "contact" (paper: every bond's rest length is r_i + r_j) or
       "tissue" (alias "initial"): the per-bond rest length stored in ``Tissue.bond_rest``
       (set by ``make_tissue``; ISR3D keeps each bond's initial length).
+    * ``bond_compression``: "none" (paper eq. 2 and ISR3D: a bond shorter than its rest
+      length exerts no force) or "odd" (it pushes with the odd extension of the polynomial,
+      (R1 + R2)^2 sum_k c_k |s|^(k-1) s, so the stress-free network resists compression as
+      the paper's pre-tensioned contact network does at small strain).
     """
     coefficients: np.ndarray
     B: float = 0.2
     rest_length: str = "contact"
+    bond_compression: str = "none"
     _table_cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self):
@@ -53,10 +59,18 @@ class ForceField:
         self.B = float(self.B)
         if self.rest_length not in REST_MODES:
             raise ABInputError(f"ForceField: rest_length must be one of {REST_MODES}, got {self.rest_length!r}")
+        if self.bond_compression not in COMPRESSION_MODES:
+            raise ABInputError(f"ForceField: bond_compression must be one of {COMPRESSION_MODES}, "
+                               f"got {self.bond_compression!r}")
 
     @property
     def n_layers(self):
         return self.coefficients.shape[0]
+
+    @property
+    def compress(self):
+        """True if bonds also resist compression (bond_compression "odd")."""
+        return self.bond_compression == "odd"
 
     @property
     def contact_rest(self):

@@ -78,15 +78,25 @@ def _prepare(positions, radii, bonds, coefficients, B, rest_length):
     return p, r, ptr, nbr, np.ascontiguousarray(rest2), np.ascontiguousarray(rows2), np.ascontiguousarray(table)
 
 
-def interaction_forces(positions, radii, bonds, coefficients, B=0.2, rest_length=None):
+def _compress_flag(bond_compression):
+    from .forcefield import COMPRESSION_MODES
+    if bond_compression not in COMPRESSION_MODES:
+        raise ABInputError(f"bond_compression must be one of {COMPRESSION_MODES}, got {bond_compression!r}")
+    return bond_compression == "odd"
+
+
+def interaction_forces(positions, radii, bonds, coefficients, B=0.2, rest_length=None, bond_compression="none"):
     """Force on every agent (M,3) in N: Hertz repulsion (eq. 1) between ALL overlapping
     pairs plus bond forces (eq. 2) of ``bonds`` (K,2).
 
     coefficients (6,) or per-bond (K,6) MPa (c_k >= 0); B MPa; rest_length None (R_i+R_j)
-    or (K,) mm. Convention: scalar pair force > 0 is attraction."""
+    or (K,) mm; bond_compression "none" (paper: tension only) or "odd" (bonds also push when
+    shorter than their rest length, see ForceField). Convention: scalar pair force > 0 is
+    attraction."""
+    compress = _compress_flag(bond_compression)
     p, r, ptr, nbr, rest, rows, table = _prepare(positions, radii, bonds, coefficients, B, rest_length)
     out = np.empty_like(p)
-    kernels.forces_csr(p, r, ptr, nbr, rest, rows, table, float(B), False, out)
+    kernels.forces_csr(p, r, ptr, nbr, rest, rows, table, float(B), False, compress, out)
     return out
 
 
@@ -104,15 +114,18 @@ def _volume(volume, r):
     return v
 
 
-def virial_stress(positions, radii, bonds, coefficients, B=0.2, rest_length=None, volume=None):
+def virial_stress(positions, radii, bonds, coefficients, B=0.2, rest_length=None, volume=None,
+                  bond_compression="none"):
     """Per-agent virial stress (M,3,3) in MPa, tension positive (design §3, paper eq. 4
     in tensor form): sigma_i = 1/V_i sum_j F_ij l_ij n_ij n_ij^T over bonds and all
     overlapping pairs, l_ij = R_i + (d_ij - R_i - R_j)/2. volume None: sphere volume
-    4/3 pi R_i^3 (paper); a scalar or (M,) mm^3: tissue volume per agent."""
+    4/3 pi R_i^3 (paper); a scalar or (M,) mm^3: tissue volume per agent. bond_compression
+    as in interaction_forces."""
+    compress = _compress_flag(bond_compression)
     p, r, ptr, nbr, rest, rows, table = _prepare(positions, radii, bonds, coefficients, B, rest_length)
     vol = _volume(volume, r)
     out = np.empty((p.shape[0], 3, 3))
-    kernels.virial_csr(p, r, ptr, nbr, rest, rows, table, float(B), False, vol, out)
+    kernels.virial_csr(p, r, ptr, nbr, rest, rows, table, float(B), False, compress, vol, out)
     return out
 
 

@@ -7,6 +7,11 @@ table ``coef`` in MPa used by that bond). Each agent sums the forces of its own 
 their stored order: the result does not depend on the number of threads and no atomics
 are used. Every undirected pair is evaluated twice (once from each side).
 
+Bond compression (``compress``): the paper's eq. 2 acts only in tension; with ``compress``
+a bond shorter than its rest length pushes with the odd extension of the same polynomial
+(the small-strain behaviour of the paper's pre-tensioned contact network, without its
+pre-stress); the Hertz repulsion acts on top once the spheres overlap.
+
 Sign convention: a scalar pair force F > 0 is attraction; the force on i from j is
 F * (x_j - x_i) / d.
 """
@@ -34,39 +39,44 @@ def hertz_force(d, r1, r2, b):
 
 
 @njit(cache=True)
-def bond_force(d, rest, r1, r2, coef, row):
-    """Attractive bond force (N, >= 0) of paper eq. 2: (r1 + r2)^2 sum_k c_k s^k with
-    s = (d - rest)/rest for d > rest, zero otherwise; c_k = coef[row, k-1] (MPa)."""
-    if d <= rest:
+def bond_force(d, rest, r1, r2, coef, row, compress=False):
+    """Bond force (N, > 0 attraction) of paper eq. 2: (r1 + r2)^2 sum_k c_k s^k with
+    s = (d - rest)/rest for d > rest, zero otherwise; c_k = coef[row, k-1] (MPa).
+    ``compress``: the bond also resists compression, by the odd extension of the
+    polynomial, (r1 + r2)^2 sum_k c_k |s|^(k-1) s (< 0, a push, for d < rest)."""
+    if d <= rest and not compress:
         return 0.0
     s = (d - rest) / rest
+    sa = abs(s)
     p = coef[row, 5]
     for k in range(4, -1, -1):
-        p = p * s + coef[row, k]
+        p = p * sa + coef[row, k]
     return (r1 + r2) * (r1 + r2) * p * s
 
 
 @njit(cache=True)
-def pair_force(d, ri, rj, rest, row, coef, b):
+def pair_force(d, ri, rj, rest, row, coef, b, compress=False):
     """Scalar pair force (N, > 0 attraction): bond (if rest > 0) minus Hertz repulsion."""
     f = -hertz_force(d, ri, rj, b)
     if rest > 0.0:
-        f += bond_force(d, rest, ri, rj, coef, row)
+        f += bond_force(d, rest, ri, rj, coef, row, compress)
     return f
 
 
 @njit(cache=True, parallel=True, fastmath=True)
-def forces_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, out):
+def forces_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, compress, out):
     """Total interaction force on every agent, written into ``out`` (M,3) in N.
 
     pos (M,3) mm, rad (M,) mm; CSR arrays as in the module docstring; ``contact_rest``:
-    if True a bonded entry uses rest length r_i + r_j instead of ``rest``. A zero distance
+    if True a bonded entry uses rest length r_i + r_j instead of ``rest``; ``compress``: bonds
+    also push when shorter than their rest length (see bond_force). A zero distance
     gives NaN (callers check). Branch-free inner loop (eqs. 1 and 2 evaluated with
     clamped overlap and strain, which give exactly zero outside their ranges)."""
     m = pos.shape[0]
     c27 = 27.0 * PI * PI
     c36 = 36.0 * PI
     c3 = 3.0 * PI
+    lo = -1e300 if compress else 0.0
     for i in prange(m):
         xi = pos[i, 0]
         yi = pos[i, 1]
@@ -95,11 +105,12 @@ def forces_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, out):
             if contact_rest:
                 l0 = s
             l0 = l0 if bonded else 1.0
-            st = max(d - l0, 0.0) / l0
+            st = max(d - l0, lo) / l0
+            sa = abs(st)
             row = coef_row[e]
             p = coef[row, 5]
             for k in range(4, -1, -1):
-                p = p * st + coef[row, k]
+                p = p * sa + coef[row, k]
             fb = s * s * p * st if bonded else 0.0
             f = (fb - fh) / d
             fx += f * dx
@@ -111,7 +122,7 @@ def forces_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, out):
 
 
 @njit(cache=True, parallel=True)
-def virial_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, volume, out):
+def virial_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, compress, volume, out):
     """Per-agent virial stress (design §3, MPa, tension positive) into ``out`` (M,3,3):
     sigma_i = 1/V_i sum_j F_ij l_ij n_ij n_ij^T, l_ij = r_i + (d_ij - r_i - r_j)/2;
     ``volume`` (M,) mm^3."""
@@ -137,9 +148,9 @@ def virial_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, volume
             l0 = rest[e]
             if l0 > 0.0 and contact_rest:
                 l0 = ri + rj
-            if d >= ri + rj and (l0 <= 0.0 or d <= l0):
+            if d >= ri + rj and (l0 <= 0.0 or (d <= l0 and not compress)):
                 continue
-            f = pair_force(d, ri, rj, l0, coef_row[e], coef, b)
+            f = pair_force(d, ri, rj, l0, coef_row[e], coef, b, compress)
             lever = ri + 0.5 * (d - ri - rj)
             w = f * lever / (d * d)
             sxx += w * dx * dx
@@ -187,7 +198,7 @@ def _hertz_over_d(d, s, reff, b):
 
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
-def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, uniform,
+def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, compress, uniform,
               stats, v, mobile, x0, out, part):
     """Forces (N) into out (M,3). If ``stats``: part (NCHUNK,5) per chunk of agents gets
     (sum F.v, sum |F|^2, sum |v|^2, max |F_i|^2 over mobile axes, max |x_i - x0_i|^2)."""
@@ -231,15 +242,16 @@ def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_res
                 w = 0.0
                 if d < s:
                     w = -_hertz_over_d(d, s, reff, b)
-                if d > l0:
+                if d > l0 or compress:
                     row = li + layer[j] if nlay > 1 else 0
                     st = (d - l0) / l0
+                    sa = abs(st)
                     p = coef[row, 5]
-                    p = p * st + coef[row, 4]
-                    p = p * st + coef[row, 3]
-                    p = p * st + coef[row, 2]
-                    p = p * st + coef[row, 1]
-                    p = p * st + coef[row, 0]
+                    p = p * sa + coef[row, 4]
+                    p = p * sa + coef[row, 3]
+                    p = p * sa + coef[row, 2]
+                    p = p * sa + coef[row, 1]
+                    p = p * sa + coef[row, 0]
                     w += s * s * p * st / d
                 fx += w * dx
                 fy += w * dy
@@ -297,7 +309,7 @@ def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_res
 
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
-def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, uniform,
+def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, compress, uniform,
                    stats, v, mobile, x0, out, part):
     """forces_nl for a uniform radius, rest length r_i + r_j and one coefficient set (the
     paper's tissue; same arguments, the unused ones ignored). The bond loop is
@@ -316,6 +328,7 @@ def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contac
     c3 = coef[0, 3]
     c4 = coef[0, 4]
     c5 = coef[0, 5]
+    lo = -1e300 if compress else 0.0
     for c in prange(NCHUNK):
         p_fv = 0.0
         p_ff = 0.0
@@ -344,8 +357,9 @@ def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contac
                 q = 4.0 * a - C3PI * reff0
                 q2 = q * q
                 fh = kh * a * a * a * (16.0 * a * a - C36PI * a * reff0 + C27PI2 * reff0 * reff0)
-                st = max(d - s0, 0.0) / s0
-                p = ((((c5 * st + c4) * st + c3) * st + c2) * st + c1) * st + c0
+                st = max(d - s0, lo) / s0
+                sa = abs(st)
+                p = ((((c5 * sa + c4) * sa + c3) * sa + c2) * sa + c1) * sa + c0
                 w = (ss0 * p * st * q2 - fh) / (q2 * d)
                 fx += w * dx
                 fy += w * dy
@@ -418,7 +432,7 @@ def reduce_parts(part):
 
 
 @njit(cache=True, parallel=True)
-def virial_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, volume, out):
+def virial_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, compress, volume, out):
     """Per-agent virial stress (design §3, MPa) into out (M,3,3) from the tissue
     neighbour list (see forces_nl)."""
     m = pos.shape[0]
@@ -446,10 +460,10 @@ def virial_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_res
             l0 = 0.0
             if e < e0 + nb:
                 l0 = ri + rj if contact_rest else brest[e + boff]
-            if d >= ri + rj and (l0 <= 0.0 or d <= l0):
+            if d >= ri + rj and (l0 <= 0.0 or (d <= l0 and not compress)):
                 continue
             row = layer[i] * nlay + layer[j] if nlay > 1 else 0
-            f = pair_force(d, ri, rj, l0, row, coef, b)
+            f = pair_force(d, ri, rj, l0, row, coef, b, compress)
             lever = ri + 0.5 * (d - ri - rj)
             w = f * lever / (d * d)
             sxx += w * dx * dx

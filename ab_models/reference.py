@@ -17,12 +17,15 @@ def hertz_force_np(d, r1, r2, b):
     return np.where(d < s, f, 0.0)
 
 
-def bond_force_np(d, rest, r1, r2, coef):
-    """Vectorised paper eq. 2 (N, >= 0); coef (K,6) or (6,) MPa."""
+def bond_force_np(d, rest, r1, r2, coef, compress=False):
+    """Vectorised paper eq. 2 (N, >= 0); coef (K,6) or (6,) MPa. compress: odd extension
+    sum_k c_k |s|^(k-1) s for d < rest as well (a push, < 0)."""
     coef = np.broadcast_to(np.asarray(coef, float), (np.size(d), 6))
-    s = np.clip((d - rest) / rest, 0.0, None)
-    poly = sum(coef[:, k] * s ** (k + 1) for k in range(6))
-    return np.where(d > rest, (r1 + r2) ** 2 * poly, 0.0)
+    s = (d - rest) / rest
+    if not compress:
+        s = np.clip(s, 0.0, None)
+    poly = sum(coef[:, k] * np.sign(s) * np.abs(s) ** (k + 1) for k in range(6))
+    return (r1 + r2) ** 2 * poly
 
 
 def hertz_energy_np(d, r1, r2, b, n=48):
@@ -43,10 +46,14 @@ def hertz_energy_np(d, r1, r2, b, n=48):
     return out
 
 
-def bond_energy_np(d, rest, r1, r2, coef):
-    """Pair energy (N mm) of the bond force: (r1+r2)^2 rest sum_k c_k s^(k+1)/(k+1)."""
+def bond_energy_np(d, rest, r1, r2, coef, compress=False):
+    """Pair energy (N mm) of the bond force: (r1+r2)^2 rest sum_k c_k |s|^(k+1)/(k+1)
+    (s clipped at 0 unless compress)."""
     coef = np.broadcast_to(np.asarray(coef, float), (np.size(d), 6))
-    s = np.clip((d - rest) / rest, 0.0, None)
+    s = (d - rest) / rest
+    if not compress:
+        s = np.clip(s, 0.0, None)
+    s = np.abs(s)
     return (r1 + r2) ** 2 * rest * sum(coef[:, k] * s ** (k + 2) / (k + 2) for k in range(6))
 
 
@@ -66,7 +73,7 @@ def _pair_terms(pos, rad, bonds, coefficients, b, rest_length):
     return bonds, coef, rest, ov
 
 
-def interaction_forces_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None):
+def interaction_forces_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, compress=False):
     """Reference of ab_models.interaction_forces (M,3) N."""
     bonds, coef, rest, ov = _pair_terms(pos, rad, bonds, coefficients, b, rest_length)
     out = np.zeros_like(pos)
@@ -75,7 +82,7 @@ def interaction_forces_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None
         vec = pos[j] - pos[i]
         d = np.linalg.norm(vec, axis=1)
         if scal == "bond":
-            f = bond_force_np(d, rest, rad[i], rad[j], coef)
+            f = bond_force_np(d, rest, rad[i], rad[j], coef, compress)
         else:
             f = -hertz_force_np(d, rad[i], rad[j], b)
         fv = (f / d)[:, None] * vec
@@ -84,16 +91,16 @@ def interaction_forces_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None
     return out
 
 
-def total_energy_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None):
+def total_energy_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, compress=False):
     """Total pair energy (N mm) of a configuration: bonds plus all overlapping pairs."""
     bonds, coef, rest, ov = _pair_terms(pos, rad, bonds, coefficients, b, rest_length)
     db = np.linalg.norm(pos[bonds[:, 1]] - pos[bonds[:, 0]], axis=1)
     do = np.linalg.norm(pos[ov[:, 1]] - pos[ov[:, 0]], axis=1)
-    return float(np.sum(bond_energy_np(db, rest, rad[bonds[:, 0]], rad[bonds[:, 1]], coef))
+    return float(np.sum(bond_energy_np(db, rest, rad[bonds[:, 0]], rad[bonds[:, 1]], coef, compress))
                  + np.sum(hertz_energy_np(do, rad[ov[:, 0]], rad[ov[:, 1]], b)))
 
 
-def virial_stress_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, volume=None):
+def virial_stress_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, volume=None, compress=False):
     """Reference of ab_models.virial_stress (M,3,3) MPa."""
     bonds, coef, rest, ov = _pair_terms(pos, rad, bonds, coefficients, b, rest_length)
     out = np.zeros((pos.shape[0], 3, 3))
@@ -103,7 +110,7 @@ def virial_stress_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, vol
         vec = pos[j] - pos[i]
         d = np.linalg.norm(vec, axis=1)
         if scal == "bond":
-            f = bond_force_np(d, rest, rad[i], rad[j], coef)
+            f = bond_force_np(d, rest, rad[i], rad[j], coef, compress)
         else:
             f = -hertz_force_np(d, rad[i], rad[j], b)
         nn = np.einsum("ka,kb->kab", vec, vec) / (d * d)[:, None, None]

@@ -58,6 +58,12 @@ def bond_coefficients(scene: dict) -> np.ndarray:
             raise SceneError(f"agents.calibration {path}: cannot read coefficients_mpa ({exc})") from None
         if coeffs.shape != (6,) or not np.all(np.isfinite(coeffs)) or np.any(coeffs < 0):
             raise SceneError(f"agents.calibration {path}: coefficients_mpa must be six finite numbers >= 0")
+        made_for_compression = data.get("bond_compression", "none")
+        if made_for_compression != a["bond_compression"]:
+            raise SceneError(f"agents.calibration {path} was fitted with bond_compression {made_for_compression!r} "
+                             f"but the scene uses {a['bond_compression']!r}; use a calibration made with "
+                             f"--bond-compression {a['bond_compression']} (shipped: media_paper_bonds for 'odd', "
+                             f"media_paper_bonds_tension for 'none') or change agents.bond_compression")
         made_for = data.get("rest_length")
         if made_for and (made_for == "contact") != (a["rest_length"] == "contact"):
             raise SceneError(f"agents.calibration {path} was fitted with rest_length {made_for!r} but the "
@@ -236,7 +242,7 @@ def _agent_stage(scene: dict, stage: Path, fe_summary: dict, items: set, progres
 
     points, seed_info = seed_agents(scene, history)
     field = ab_models.ForceField(bond_coefficients(scene), B=a["repulsion_b_mpa"],
-                                 rest_length=a["rest_length"])
+                                 rest_length=a["rest_length"], bond_compression=a["bond_compression"])
     radii = np.full(len(points), a["radius_mm"])
     pre = None
     if a["equilibrate_seeded"]:

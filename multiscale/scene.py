@@ -54,6 +54,7 @@ _ENDS = _choice("fixed", "free")
 _SECTOR = _choice("full", "quarter")
 _LINEAR = _choice("auto", "lagged_lu", "mumps", "gamg", "hypre")
 _SEEDING = _choice("per_cell", "global")
+_COMPRESSION = _choice("none", "odd")
 _REST = _choice("contact", "initial")
 _VOLUME = _choice("tissue", "sphere")
 
@@ -126,6 +127,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "rest_length": Key("initial", str, "-", "Bond rest length: 'initial' (ISR3D: length at "
                            "bonding, stress-free reference) or 'contact' (paper: R_i + R_j, bonds "
                            "pre-tensioned).", *_REST),
+        "bond_compression": Key("odd", str, "-", "'odd': a bond shorter than its rest length pushes "
+                                "(odd extension of its polynomial), so the stress-free network resists "
+                                "compression as the paper's pre-tensioned one does; 'none': tension only "
+                                "(paper eq. 2 as written, ISR3D). Must match the calibration's mode.",
+                                *_COMPRESSION),
         "coefficients_mpa": Key([0.05, 0.0, 0.0, 0.0, 0.0, 180.0], list, "MPa",
                                 "Bond polynomial c_1..c_6 (>= 0; ISR3D media defaults).",
                                 lambda v: len(v) == 6 and all(c >= 0 for c in v),

@@ -110,3 +110,52 @@ def test_characteristic_force_is_isr3d_definition():
     fh = ref.hertz_force_np(r, r, r, 0.2)
     fb = ref.bond_force_np(np.array([2.3 * r]), 2 * r, r, r, MEDIA)[0]
     assert ab.characteristic_force(field, r) == pytest.approx(max(fh, fb), rel=1e-14)
+
+
+@pytest.mark.parametrize("spread", [0.0, 0.3])
+def test_bond_compression_matches_reference_and_energy(spread):
+    """bond_compression "odd": bonds shorter than their rest length push, with the odd
+    extension of the polynomial; Numba (public API and tissue kernels, general and uniform
+    fast path) equals the NumPy reference, and the force is minus the energy gradient."""
+    p, r = cluster(n=120, box=0.08, spread=spread, seed=7)
+    b = ab.build_bonds(p, r, 1.3)
+    rest = 1.02 * (r[b[:, 0]] + r[b[:, 1]])  # most bonds start compressed
+    coef = np.array([0.2, 0.5, 0, 3.0, 0, 180.0])
+    f = ab.interaction_forces(p, r, b, coef, rest_length=rest, bond_compression="odd")
+    f0 = ref.interaction_forces_np(p, r, b, coef, rest_length=rest, compress=True)
+    assert np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
+    assert not np.allclose(f, ref.interaction_forces_np(p, r, b, coef, rest_length=rest))
+    s = ab.virial_stress(p, r, b, coef, rest_length=rest, bond_compression="odd")
+    s0 = ref.virial_stress_np(p, r, b, coef, rest_length=rest, compress=True)
+    assert np.abs(s - s0).max() <= 1e-12 * np.abs(s0).max()
+    h = 1e-7
+    for i in (0, 17, 33):
+        for a in range(3):
+            pp, pm = p.copy(), p.copy()
+            pp[i, a] += h
+            pm[i, a] -= h
+            g = (ref.total_energy_np(pp, r, b, coef, rest_length=rest, compress=True)
+                 - ref.total_energy_np(pm, r, b, coef, rest_length=rest, compress=True)) / (2 * h)
+            assert abs(-g - f[i, a]) <= 1e-6 * np.abs(f).max()
+    # tissue kernels: "contact" rest (the uniform fast path when spread = 0) and "initial"
+    for rest_mode in ("contact", "initial"):
+        t = ab.make_tissue(p, r, cutoff=1.3, rest_length=rest_mode)
+        t.positions[:] *= 0.97  # compress the cluster so that bonds shorten
+        t.invalidate()
+        field = ab.ForceField(coef, rest_length=rest_mode, bond_compression="odd")
+        ft = ab.tissue_forces(t, field)
+        tb = t.bonds()
+        trest = None if rest_mode == "contact" else t.bond_rest_pairs()
+        fr = ref.interaction_forces_np(t.positions, t.radius, tb, coef, rest_length=trest, compress=True)
+        assert np.abs(ft - fr).max() <= 1e-12 * np.abs(fr).max()
+        sv = ab.tissue_virial_stress(t, field)
+        sr = ref.virial_stress_np(t.positions, t.radius, tb, coef, rest_length=trest, compress=True)
+        assert np.abs(sv - sr).max() <= 1e-12 * np.abs(sr).max()
+
+
+def test_bond_compression_rejects_unknown_mode():
+    with pytest.raises(ab.ABInputError, match="bond_compression"):
+        ab.ForceField(MEDIA, bond_compression="both")
+    p, r = cluster(n=20)
+    with pytest.raises(ab.ABInputError, match="bond_compression"):
+        ab.interaction_forces(p, r, np.zeros((0, 2), int), MEDIA, bond_compression="yes")

@@ -1,4 +1,5 @@
 """Scene loading: defaults, overrides, and one-line errors for bad keys, types and ranges."""
+import numpy as np
 import pytest
 
 from multiscale.errors import SceneError
@@ -87,3 +88,20 @@ def test_material_layers_are_tables_with_known_keys(tmp_path):
     bad = write(tmp_path, "[[material.layers]]\nname = 'intima'\nstiffness = 3\n")
     with pytest.raises(SceneError, match="material.layers"):
         load_scene(bad)
+
+
+def test_bond_calibration_must_match_compression_mode():
+    """The shipped bond calibrations record their bond_compression; a scene that uses the
+    other mode gets a SceneError naming both, not silently mismatched coefficients."""
+    from multiscale.errors import SceneError
+    from multiscale.pipeline import bond_coefficients
+    odd = load_scene("default")
+    assert odd["agents"]["bond_compression"] == "odd"
+    assert bond_coefficients(odd).shape == (6,)
+    tension = load_scene("default", ["agents.bond_compression=none"])
+    with pytest.raises(SceneError, match="bond_compression"):
+        bond_coefficients(tension)
+    ok = load_scene("default", ["agents.bond_compression=none", "agents.calibration=media_paper_bonds_tension"])
+    assert np.all(bond_coefficients(ok) >= 0)
+    with pytest.raises(SceneError, match="bond_compression"):
+        load_scene("default", ["agents.bond_compression=linear"])

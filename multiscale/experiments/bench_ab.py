@@ -163,7 +163,7 @@ def main():
     old = []
     for _ in range(8):
         ts = time.perf_counter()
-        kernels.forces_csr(tissue.positions, tissue.radius, optr, onbr, orest, orow, table, field.B, True, fbuf)
+        kernels.forces_csr(tissue.positions, tissue.radius, optr, onbr, orest, orow, table, field.B, True, False, fbuf)
         old.append(time.perf_counter() - ts)
     t_old = float(np.median(old))
     del optr, onbr, orest, orow
