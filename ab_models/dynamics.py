@@ -87,22 +87,22 @@ def _kernel_call(tissue, field, nl, out, stats, v, mobile):
     table = field.pair_table(nl.n_layers)
     fast = nl.uniform and field.contact_rest and table.shape[0] == 1
     kern = kernels.forces_nl_fast if fast else kernels.forces_nl
-    part = np.zeros((kernels.NCHUNK, 5))
+    part = np.zeros((kernels.NCHUNK, 6))
     kern(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest, tissue.layer, table,
          int(nl.n_layers), field.B, field.contact_rest, nl.uniform, stats, v, mobile, nl.x0, out, part)
     return part
 
 
 def forces_and_stats(tissue, field, out, v, mobile):
-    """Forces into ``out`` and (sum F.v, sum |F|^2, sum |v|^2, max |F_i|^2) over mobile
-    axes, in one pass over the neighbour list; the list's displacement check is fused in
+    """Forces into ``out`` and (sum F.v, sum |F|^2, sum |v|^2, max |F_i|^2, max |v_i|^2)
+    over mobile axes, in one pass over the neighbour list; the list's displacement check is fused in
     (if some agent moved more than skin/2 the list is rebuilt and the forces recomputed)."""
     nl = _current_list(tissue)
     st = kernels.reduce_parts(_kernel_call(tissue, field, nl, out, True, v, mobile))
     if not st[4] <= nl.limit2():
         nl = _new_list(tissue, nl)
         st = kernels.reduce_parts(_kernel_call(tissue, field, nl, out, True, v, mobile))
-    return st[:4]
+    return st[[0, 1, 2, 3, 5]]
 
 
 def _check_field(field):
@@ -251,7 +251,7 @@ def equilibrate(tissue, field, tol=1e-3, max_iterations=20000, method="fire", pr
                 break
             if method == "overdamped":
                 a = min(a_stab, dmax / fmax)
-                ik.axpy_masked(tissue.positions, f, mobile, a)
+                ik.axpy_masked(tissue.positions, f, mobile, a)  # --- position update (overdamped) ---
             else:
                 dt = state["dt"]
                 reset = not stats[0] > 0
@@ -268,9 +268,20 @@ def equilibrate(tissue, field, tol=1e-3, max_iterations=20000, method="fire", pr
                 ff = stats[1]
                 vv = dt * dt * ff if reset else stats[2] + 2.0 * dt * stats[0] + dt * dt * ff
                 ratio_vf = np.sqrt(max(vv, 0.0) / ff) if ff > 0 else 0.0
-                vmax2 = ik.fire_update(tissue.positions, v, f, mobile, dt, state["alpha"], ratio_vf, reset)
-                step = dt * np.sqrt(vmax2)
-                ik.fire_move(tissue.positions, v, mobile, dt, dmax / step if step > dmax else 1.0)
+                # Step cap: |v_new_i| <= (1 - alpha)(max|v| + dt max|F|) + alpha ratio max|F|
+                # (max|v| from the force kernel's sums, 0 after a reset). If that bound keeps
+                # every step below dmax, update and move are one pass (bit-identical to the
+                # two-pass path with scale 1); else the exact max|v_new| sets the scale.
+                alpha = state["alpha"]
+                vbound = (1.0 - alpha) * ((0.0 if reset else np.sqrt(stats[4])) + dt * fmax) + alpha * ratio_vf * fmax
+                # --- position update (the only place where equilibrate moves agents) ---
+                if dt * vbound * (1.0 + 1e-9) <= dmax:
+                    ik.fire_step(tissue.positions, v, f, mobile, dt, alpha, ratio_vf, reset)
+                else:
+                    vmax2 = ik.fire_update(tissue.positions, v, f, mobile, dt, alpha, ratio_vf, reset)
+                    step = dt * np.sqrt(vmax2)
+                    ik.fire_move(tissue.positions, v, mobile, dt, dmax / step if step > dmax else 1.0)
+                # --- end of position update ---
             it += 1
             state["iteration"] = it
             if bar is not None and it % 100 == 0:

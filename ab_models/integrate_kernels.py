@@ -221,3 +221,24 @@ def pair_gradient_bound(x, inc, ptr, nbr):
         if not part[c] <= mx:
             mx = part[c]
     return math.sqrt(mx)
+
+
+@njit(cache=True, parallel=True)
+def fire_step(x, v, f, mobile, dt, alpha, ratio, reset):
+    """fire_update followed by fire_move with scale 1, in one pass (same operations in the
+    same order, so bit-identical to the two calls). Only valid when the caller knows that
+    no agent's step dt |v_i| exceeds the cap (see dynamics.equilibrate)."""
+    m = f.shape[0]
+    b = alpha * ratio
+    for i in prange(m):
+        for a in range(3):
+            if mobile[i, a]:
+                va = v[i, a]
+                if reset:
+                    x[i, a] -= 0.5 * dt * va
+                    va = 0.0
+                va = (1.0 - alpha) * (va + dt * f[i, a]) + b * f[i, a]
+                v[i, a] = va
+                x[i, a] += dt * va
+            else:
+                v[i, a] = 0.0

@@ -189,8 +189,9 @@ def _hertz_over_d(d, s, reff, b):
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
 def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, uniform,
               stats, v, mobile, x0, out, part):
-    """Forces (N) into out (M,3). If ``stats``: part (NCHUNK,5) per chunk of agents gets
-    (sum F.v, sum |F|^2, sum |v|^2, max |F_i|^2 over mobile axes, max |x_i - x0_i|^2)."""
+    """Forces (N) into out (M,3). If ``stats``: part (NCHUNK,6) per chunk of agents gets
+    (sum F.v, sum |F|^2, sum |v|^2, max |F_i|^2 over mobile axes, max |x_i - x0_i|^2,
+    max |v_i|^2 over mobile axes)."""
     m = pos.shape[0]
     size = (m + NCHUNK - 1) // NCHUNK
     r0 = rad[0]
@@ -202,6 +203,7 @@ def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_res
         p_vv = 0.0
         p_fm = 0.0
         p_dx = 0.0
+        p_vm = 0.0
         for i in range(c * size, min(m, (c + 1) * size)):
             xi = pos[i, 0]
             yi = pos[i, 1]
@@ -282,6 +284,12 @@ def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_res
                 p_ff += fi
                 if not fi <= p_fm:  # also propagates NaN
                     p_fm = fi
+                vi = 0.0
+                for a in range(3):
+                    if mobile[i, a]:
+                        vi += v[i, a] * v[i, a]
+                if not vi <= p_vm:
+                    p_vm = vi
                 ux = xi - x0[i, 0]
                 uy = yi - x0[i, 1]
                 uz = zi - x0[i, 2]
@@ -294,6 +302,7 @@ def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_res
             part[c, 2] = p_vv
             part[c, 3] = p_fm
             part[c, 4] = p_dx
+            part[c, 5] = p_vm
 
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
@@ -322,6 +331,7 @@ def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contac
         p_vv = 0.0
         p_fm = 0.0
         p_dx = 0.0
+        p_vm = 0.0
         for i in range(c * size, min(m, (c + 1) * size)):
             xi = pos[i, 0]
             yi = pos[i, 1]
@@ -388,6 +398,12 @@ def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contac
                 p_ff += fi
                 if not fi <= p_fm:  # also propagates NaN
                     p_fm = fi
+                vi = 0.0
+                for a in range(3):
+                    if mobile[i, a]:
+                        vi += v[i, a] * v[i, a]
+                if not vi <= p_vm:
+                    p_vm = vi
                 ux = xi - x0[i, 0]
                 uy = yi - x0[i, 1]
                 uz = zi - x0[i, 2]
@@ -400,12 +416,13 @@ def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contac
             part[c, 2] = p_vv
             part[c, 3] = p_fm
             part[c, 4] = p_dx
+            part[c, 5] = p_vm
 
 
 @njit(cache=True)
 def reduce_parts(part):
-    """Combine the (NCHUNK,5) chunk results of forces_nl in a fixed order."""
-    out = np.zeros(5)
+    """Combine the (NCHUNK,6) chunk results of forces_nl in a fixed order."""
+    out = np.zeros(6)
     for c in range(part.shape[0]):
         out[0] += part[c, 0]
         out[1] += part[c, 1]
@@ -414,6 +431,8 @@ def reduce_parts(part):
             out[3] = part[c, 3]
         if not part[c, 4] <= out[4]:
             out[4] = part[c, 4]
+        if not part[c, 5] <= out[5]:
+            out[5] = part[c, 5]
     return out
 
 
@@ -468,3 +487,139 @@ def virial_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_res
         out[i, 2, 0] = sxz * vv
         out[i, 1, 2] = syz * vv
         out[i, 2, 1] = syz * vv
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always", error_model="numpy")
+def _pair_w_fast(d, bonded, s0, ss0, reff0, kh, c0, c1, c2, c3, c4, c5):
+    """Scalar force / d of forces_nl_fast (branch-free; the bond term only if ``bonded``)."""
+    a = math.sqrt(reff0 * max(s0 - d, 0.0))
+    q = 4.0 * a - C3PI * reff0
+    q2 = q * q
+    fh = kh * a * a * a * (16.0 * a * a - C36PI * a * reff0 + C27PI2 * reff0 * reff0)
+    st = max(d - s0, 0.0) / s0
+    p = ((((c5 * st + c4) * st + c3) * st + c2) * st + c1) * st + c0
+    fb = ss0 * p * st * q2 if bonded else 0.0
+    return (fb - fh) / (q2 * d)
+
+
+@njit(cache=True, parallel=True, fastmath=FASTMATH, error_model="numpy")
+def forces_half_fast(pos, rad, hptr, hmid, hnbr, coef, b, stats, v, mobile, x0, out, part):
+    """forces_nl_fast (uniform radius, rest length r_i + r_j, one coefficient set) on the
+    chunk-split list of neighbours.split_neighbour_list: every pair inside a block of
+    agents is evaluated once (+F to i, -F to j, both owned by the block's thread), pairs
+    across blocks once from each side. Same arithmetic per pair as forces_nl_fast (float64),
+    only the summation order differs; deterministic on any thread count (fixed blocks,
+    fixed order, no atomics). ``part`` as in forces_nl."""
+    m = pos.shape[0]
+    size = (m + NCHUNK - 1) // NCHUNK
+    r0 = rad[0]
+    s0 = 2.0 * r0
+    reff0 = 0.5 * r0
+    ss0 = s0 * s0
+    kh = 8.0 * b / (3.0 * reff0)
+    c0 = coef[0, 0]
+    c1 = coef[0, 1]
+    c2 = coef[0, 2]
+    c3 = coef[0, 3]
+    c4 = coef[0, 4]
+    c5 = coef[0, 5]
+    for c in prange(NCHUNK):
+        lo = c * size
+        hi = min(m, (c + 1) * size)
+        for i in range(lo, hi):
+            out[i, 0] = 0.0
+            out[i, 1] = 0.0
+            out[i, 2] = 0.0
+        for i in range(lo, hi):
+            xi = pos[i, 0]
+            yi = pos[i, 1]
+            zi = pos[i, 2]
+            fx = 0.0
+            fy = 0.0
+            fz = 0.0
+            # same block, j > i: +F on i, -F on j
+            for e in range(hptr[i], hmid[i]):
+                jj = hnbr[e]
+                bonded = jj >= 0
+                j = jj if bonded else ~jj
+                dx = pos[j, 0] - xi
+                dy = pos[j, 1] - yi
+                dz = pos[j, 2] - zi
+                d = math.sqrt(dx * dx + dy * dy + dz * dz)
+                w = _pair_w_fast(d, bonded, s0, ss0, reff0, kh, c0, c1, c2, c3, c4, c5)
+                gx = w * dx
+                gy = w * dy
+                gz = w * dz
+                fx += gx
+                fy += gy
+                fz += gz
+                out[j, 0] -= gx
+                out[j, 1] -= gy
+                out[j, 2] -= gz
+            # other blocks: own side only
+            for e in range(hmid[i], hptr[i + 1]):
+                jj = hnbr[e]
+                bonded = jj >= 0
+                j = jj if bonded else ~jj
+                dx = pos[j, 0] - xi
+                dy = pos[j, 1] - yi
+                dz = pos[j, 2] - zi
+                d = math.sqrt(dx * dx + dy * dy + dz * dz)
+                w = _pair_w_fast(d, bonded, s0, ss0, reff0, kh, c0, c1, c2, c3, c4, c5)
+                fx += w * dx
+                fy += w * dy
+                fz += w * dz
+            out[i, 0] += fx
+            out[i, 1] += fy
+            out[i, 2] += fz
+        if stats:
+            _chunk_stats(lo, hi, pos, v, mobile, x0, out, part, c)
+
+
+@njit(cache=True, inline="always")
+def _chunk_stats(lo, hi, pos, v, mobile, x0, out, part, c):
+    p_fv = 0.0
+    p_ff = 0.0
+    p_vv = 0.0
+    p_fm = 0.0
+    p_dx = 0.0
+    p_vm = 0.0
+    for i in range(lo, hi):
+        fx = out[i, 0]
+        fy = out[i, 1]
+        fz = out[i, 2]
+        fi = 0.0
+        if mobile[i, 0]:
+            p_fv += fx * v[i, 0]
+            p_vv += v[i, 0] * v[i, 0]
+            fi += fx * fx
+        if mobile[i, 1]:
+            p_fv += fy * v[i, 1]
+            p_vv += v[i, 1] * v[i, 1]
+            fi += fy * fy
+        if mobile[i, 2]:
+            p_fv += fz * v[i, 2]
+            p_vv += v[i, 2] * v[i, 2]
+            fi += fz * fz
+        p_ff += fi
+        if not fi <= p_fm:  # also propagates NaN
+            p_fm = fi
+        vi = 0.0
+        for a in range(3):
+            if mobile[i, a]:
+                vi += v[i, a] * v[i, a]
+        if not vi <= p_vm:
+            p_vm = vi
+        ux = pos[i, 0] - x0[i, 0]
+        uy = pos[i, 1] - x0[i, 1]
+        uz = pos[i, 2] - x0[i, 2]
+        u2 = ux * ux + uy * uy + uz * uz
+        if not u2 <= p_dx:
+            p_dx = u2
+    part[c, 0] = p_fv
+    part[c, 1] = p_ff
+    part[c, 2] = p_vv
+    part[c, 3] = p_fm
+    part[c, 4] = p_dx
+    part[c, 5] = p_vm
+

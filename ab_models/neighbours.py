@@ -636,3 +636,71 @@ def _bond_cells(start, ids, cpos, crad, cutoff, dims, reach_sub, buf, cap, count
 def _stencil_cap(start, reach_sub):
     occ = int(np.diff(start).max()) if start.shape[0] > 1 else 0
     return max(1, occ * (2 * reach_sub + 1) ** 3)
+
+
+# ---------------------------------------------------------------------------------------
+# Chunk-split ("half") list for the force kernel kernels.forces_half_fast: agents are cut
+# into NCHUNK fixed blocks of consecutive (Morton-ordered) agents, block c = agents
+# [c size, (c+1) size), size = ceil(M / NCHUNK) (the same blocks as the kernels' reduction
+# chunks). Row i = hptr[i]:hptr[i+1] of hnbr (int32), in the order of the full list:
+#   * hptr[i]:hmid[i]    the neighbours j > i in the SAME block (each such pair stored once,
+#                        evaluated once; the owning thread adds +F to i and -F to j),
+#   * hmid[i]:hptr[i+1]  the neighbours in OTHER blocks (stored from both sides, each side
+#                        adds its own force only: no thread writes another block's agents).
+# A non-bonded (repulsion-only) entry is stored as ~j (< 0). The blocks do not depend on
+# the number of threads, so neither does the result. With Morton order about 6 % of the
+# entries cross blocks (paper vessel, 64 blocks): 0.53 evaluations per directed entry.
+
+@njit(cache=True, parallel=True)
+def _split_counts(ptr, nbr, size, cnt_a, cnt_b):
+    m = ptr.shape[0] - 1
+    for i in prange(m):
+        lo = (i // size) * size
+        hi = lo + size
+        a = 0
+        b = 0
+        for e in range(ptr[i], ptr[i + 1]):
+            j = nbr[e]
+            if lo <= j < hi:
+                if j > i:
+                    a += 1
+            else:
+                b += 1
+        cnt_a[i] = a
+        cnt_b[i] = b
+
+
+@njit(cache=True, parallel=True)
+def _split_fill(ptr, nbr, bptr, size, hptr, hmid, hnbr):
+    m = ptr.shape[0] - 1
+    for i in prange(m):
+        lo = (i // size) * size
+        hi = lo + size
+        nb = bptr[i + 1] - bptr[i]
+        oa = hptr[i]
+        ob = hmid[i]
+        for e in range(ptr[i], ptr[i + 1]):
+            j = nbr[e]
+            code = j if e - ptr[i] < nb else ~j
+            if lo <= j < hi:
+                if j > i:
+                    hnbr[oa] = code
+                    oa += 1
+            else:
+                hnbr[ob] = code
+                ob += 1
+
+
+def split_neighbour_list(ptr, nbr, bptr, nchunk):
+    """(hptr (M+1,) int64, hmid (M,) int64, hnbr (E',) int32) from the tissue list (see above)."""
+    m = ptr.shape[0] - 1
+    size = max(1, (m + nchunk - 1) // nchunk)
+    cnt_a = np.empty(m, np.int64)
+    cnt_b = np.empty(m, np.int64)
+    _split_counts(ptr, nbr, size, cnt_a, cnt_b)
+    hptr = np.zeros(m + 1, np.int64)
+    np.cumsum(cnt_a + cnt_b, out=hptr[1:])
+    hmid = hptr[:-1] + cnt_a
+    hnbr = np.empty(int(hptr[-1]), np.int32)
+    _split_fill(ptr, nbr, bptr, size, hptr, hmid, hnbr)
+    return hptr, hmid, hnbr

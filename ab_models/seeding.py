@@ -9,7 +9,8 @@ from . import seeding_kernels as sk
 from .errors import ABInputError, NumericalError
 
 PACKING = math.pi / math.sqrt(18.0)  # densest sphere packing fraction
-BLOCK = 4                             # mask block size in grid cells
+BLOCK = 4                             # mask block size in grid cells (a power of two)
+BLOCK_SHIFT = 2                       # log2(BLOCK): the kernels index the mask with shifts, not divisions
 MAX_CELLS = 2 ** 31 - 1
 
 #: min distance / radius that gives the paper's density (1,767,269 agents of radius
@@ -119,7 +120,7 @@ def seed_poisson_disc(inside, lower, upper, min_distance, seed=0, k=30, return_s
     for attempt in range(2):
         offsets = np.zeros(len(c0) + 1, np.int64)
         np.cumsum(caps, out=offsets[1:])
-        pts, counts = sk.seed_slabs(dims + 4, lo_p, up_p, h, c0, c1, mask, BLOCK, caps, offsets, d, int(k),
+        pts, counts = sk.seed_slabs(dims + 4, lo_p, up_p, h, c0, c1, mask, BLOCK_SHIFT, caps, offsets, d, int(k),
                                     np.uint64(seed), offs)
         if np.all(counts >= 0):
             break

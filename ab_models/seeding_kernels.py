@@ -66,7 +66,7 @@ def neighbour_offsets():
 
 
 @njit(cache=True)
-def _valid(q0, q1, q2, lower, upper, h, dims, c0, c1, mask, bsize, grid, pts, lin, d2):
+def _valid(q0, q1, q2, lower, upper, h, dims, c0, c1, mask, bshift, grid, pts, lin, d2):
     """Cell index of candidate q if it may be accepted in slab range [c0, c1), else -1.
     The grid has a padding of 2 empty cells on every side (no bounds checks needed for
     the neighbour offsets ``lin``); ``lower`` is the corner of the unpadded grid."""
@@ -78,7 +78,7 @@ def _valid(q0, q1, q2, lower, upper, h, dims, c0, c1, mask, bsize, grid, pts, li
     ny, nz = dims[1], dims[2]
     if cx < c0 or cx >= c1 or cy >= ny - 4 or cz >= nz - 4:
         return -1
-    if mask[cx // bsize, cy // bsize, cz // bsize] == 0:
+    if mask[cx >> bshift, cy >> bshift, cz >> bshift] == 0:
         return -1
     c = ((cx + 2) * ny + cy + 2) * nz + cz + 2
     if grid[c] >= 0:
@@ -95,7 +95,7 @@ def _valid(q0, q1, q2, lower, upper, h, dims, c0, c1, mask, bsize, grid, pts, li
 
 
 @njit(cache=True)
-def bridson_region(grid, dims, lower, upper, h, c0, c1, mask, bsize, pts, off, cap, d, k, state, lin):
+def bridson_region(grid, dims, lower, upper, h, c0, c1, mask, bshift, pts, off, cap, d, k, state, lin):
     """Seed slab range [c0, c1) of the (padded, dims incl. padding) grid; points are written to pts[off:off+cap].
     Returns the number of points written, or -1 if ``cap`` was too small."""
     nx, ny, nz = dims[0], dims[1], dims[2]
@@ -105,14 +105,14 @@ def bridson_region(grid, dims, lower, upper, h, c0, c1, mask, bsize, pts, off, c
     for sx in range(c0, c1):
         for sy in range(ny - 4):
             for sz in range(nz - 4):
-                if mask[sx // bsize, sy // bsize, sz // bsize] == 0:
+                if mask[sx >> bshift, sy >> bshift, sz >> bshift] == 0:
                     continue
                 if grid[((sx + 2) * ny + sy + 2) * nz + sz + 2] >= 0:
                     continue
                 q0 = lower[0] + (sx + _next(state)) * h
                 q1 = lower[1] + (sy + _next(state)) * h
                 q2 = lower[2] + (sz + _next(state)) * h
-                c = _valid(q0, q1, q2, lower, upper, h, dims, c0, c1, mask, bsize, grid, pts, lin, d2)
+                c = _valid(q0, q1, q2, lower, upper, h, dims, c0, c1, mask, bshift, grid, pts, lin, d2)
                 if c < 0:
                     continue
                 if n >= cap:
@@ -142,7 +142,7 @@ def bridson_region(grid, dims, lower, upper, h, c0, c1, mask, bsize, pts, off, c
                         q0 = p0 + u0
                         q1 = p1 + u1
                         q2 = p2 + u2
-                        c = _valid(q0, q1, q2, lower, upper, h, dims, c0, c1, mask, bsize, grid, pts, lin, d2)
+                        c = _valid(q0, q1, q2, lower, upper, h, dims, c0, c1, mask, bshift, grid, pts, lin, d2)
                         if c < 0:
                             continue
                         if n >= cap:
@@ -160,7 +160,7 @@ def bridson_region(grid, dims, lower, upper, h, c0, c1, mask, bsize, pts, off, c
 
 
 @njit(cache=True, parallel=True)
-def seed_slabs(dims, lower, upper, h, slab_c0, slab_c1, mask, bsize, caps, offsets, d, k, seed, offs):
+def seed_slabs(dims, lower, upper, h, slab_c0, slab_c1, mask, bshift, caps, offsets, d, k, seed, offs):
     """Global seeding over slabs (see module docstring). Returns (pts buffer, counts per
     slab; -1 = capacity overflow)."""
     ns = slab_c0.shape[0]
@@ -173,7 +173,7 @@ def seed_slabs(dims, lower, upper, h, slab_c0, slab_c1, mask, bsize, caps, offse
         for t in prange(nphase):
             s = 2 * t + phase
             state = _stream(seed, s)
-            counts[s] = bridson_region(grid, dims, lower, upper, h, slab_c0[s], slab_c1[s], mask, bsize, pts,
+            counts[s] = bridson_region(grid, dims, lower, upper, h, slab_c0[s], slab_c1[s], mask, bshift, pts,
                                        offsets[s], caps[s], d, k, state, lin)
     return pts, counts
 
@@ -192,11 +192,11 @@ def seed_boxes(lowers, uppers, d, k, seed, caps, offsets, offs):
             dims[a] = max(1, int(math.ceil((uppers[e, a] - lowers[e, a]) / h))) + 4
         grid = np.full(dims[0] * dims[1] * dims[2], -1, np.int32)
         mask = np.ones((1, 1, 1), np.uint8)
-        bsize = max(dims[0], max(dims[1], dims[2]))
+        bshift = 62  # one mask block for the whole box (cell indices are < 2^62)
         lin = _linear_offsets(offs, dims)
         state = _stream(seed, e)
         lo = lowers[e].copy()
         up = uppers[e].copy()
-        counts[e] = bridson_region(grid, dims, lo, up, h, 0, dims[0] - 4, mask, bsize, pts, offsets[e], caps[e],
+        counts[e] = bridson_region(grid, dims, lo, up, h, 0, dims[0] - 4, mask, bshift, pts, offsets[e], caps[e],
                                    d, k, state, lin)
     return pts, counts

@@ -110,3 +110,52 @@ def test_characteristic_force_is_isr3d_definition():
     fh = ref.hertz_force_np(r, r, r, 0.2)
     fb = ref.bond_force_np(np.array([2.3 * r]), 2 * r, r, r, MEDIA)[0]
     assert ab.characteristic_force(field, r) == pytest.approx(max(fh, fb), rel=1e-14)
+
+
+def _uniform_tissue(n=3000, box=0.3, seed=7):
+    """Poisson-disc block with one radius (the paper case: forces_nl_fast), squeezed by 8 %
+    so that bonds stretch nowhere but many pairs overlap, then randomly perturbed so that
+    some bonds stretch too."""
+    p = ab.seed_poisson_disc(None, [0, 0, 0], [box] * 3, 1.73 * 0.015, seed=seed)
+    p = 0.92 * p + np.random.default_rng(seed).normal(0, 0.002, p.shape)
+    return ab.make_tissue(p, 0.015, cutoff=1.5)
+
+
+def test_fast_and_half_kernels_match_reference_and_are_thread_independent():
+    from ab_models import kernels
+    from ab_models.dynamics import neighbour_list
+    from ab_models.neighbours import split_neighbour_list
+    t = _uniform_tissue()
+    field = ab.ForceField(MEDIA)
+    f0 = ref.interaction_forces_np(t.positions, t.radius, t.bonds(), MEDIA)
+    nl = neighbour_list(t)
+    assert nl.uniform and field.contact_rest
+    hptr, hmid, hnbr = split_neighbour_list(nl.ptr, nl.nbr, t.bond_ptr, kernels.NCHUNK)
+    assert hptr[-1] < nl.n_entries  # pairs inside a block stored once (64 blocks of ~20 agents here)
+    m = t.n_agents
+    v = np.random.default_rng(0).normal(0, 1, (m, 3))
+    mob = np.ascontiguousarray(t.mobile)
+    nt = numba.get_num_threads()
+    res = {}
+    for threads in (1, nt):
+        numba.set_num_threads(threads)
+        try:
+            full = ab.tissue_forces(t, field).copy()
+            half = np.empty((m, 3))
+            part_f = np.zeros((kernels.NCHUNK, 6))
+            part_h = np.zeros((kernels.NCHUNK, 6))
+            kernels.forces_nl_fast(t.positions, t.radius, nl.ptr, nl.nbr, t.bond_ptr, t.bond_rest, t.layer,
+                                   field.pair_table(1), 1, field.B, True, True, True, v, mob, nl.x0, np.empty((m, 3)),
+                                   part_f)
+            kernels.forces_half_fast(t.positions, t.radius, hptr, hmid, hnbr, field.pair_table(1), field.B, True, v,
+                                     mob, nl.x0, half, part_h)
+        finally:
+            numba.set_num_threads(nt)
+        res[threads] = (full, half, part_f.copy(), part_h.copy())
+        for f in (full, half):
+            assert np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
+        sf, sh = kernels.reduce_parts(part_f), kernels.reduce_parts(part_h)
+        assert np.allclose(sf, sh, rtol=1e-12, atol=0)
+    for k in range(4):
+        assert np.array_equal(res[1][k], res[nt][k])
+    assert np.abs(res[1][1].sum(axis=0)).max() <= 1e-13 * np.abs(f0).max() * np.sqrt(m)
