@@ -19,6 +19,15 @@ with a smooth 2 % radial dilation (the FE-like increment), 4 substeps x 10 relax
 steps, with the neighbour-list rebuild count (the skin check is relative to the
 prescribed motion; an absolute check would rebuild on every substep).
 Bonds: cutoff 1.5 (R_i + R_j), the default the lead is switching to.
+Also timed (this round): (f) the chunk-split half list (neighbours.split_neighbour_list,
+kernels.forces_half_fast: every pair inside one of the 64 fixed agent blocks evaluated once,
+pairs across blocks from both sides) against forces_nl_fast on the same state, both with the
+integrators' fused sums; (g) the FIRE step alone: fused single pass (ik.fire_step, used when
+the step cap is provably inactive) vs update + move; "force + step" = kernel with sums + one
+step, without neighbour-list rebuilds (rebuilds are reported separately); how many of the 30
+FIRE iterations took the fused path. CPU times (time.process_time, all threads) are given
+next to wall times: the 2 cores are shared with other engineers, load averages at start and
+end are recorded.
 """
 import json
 import os
@@ -48,7 +57,7 @@ def tube_inside(q):
 def machine():
     head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     return {"nproc": os.cpu_count(), "numba_threads": numba.get_num_threads(), "commit": head,
-            "loadavg_at_start": os.getloadavg(), "python": sys.version.split()[0], "numba": numba.__version__,
+            "loadavg_at_start": os.getloadavg(), "openblas_threads": os.environ.get("OPENBLAS_NUM_THREADS"), "python": sys.version.split()[0], "numba": numba.__version__,
             "note": "other engineers share the 2 cores during development: timings are pessimistic"}
 
 
@@ -90,6 +99,72 @@ def bench_per_cell():
             "agents_per_s": len(p) / dt}
 
 
+def _timed(fn, n):
+    wall, cpu = [], []
+    for _ in range(n):
+        a = time.perf_counter()
+        b = time.process_time()
+        fn()
+        wall.append(time.perf_counter() - a)
+        cpu.append(time.process_time() - b)
+    return float(np.median(wall)), float(np.median(cpu))
+
+
+def bench_half_and_step(tissue, field):
+    """(f), (g) of the module docstring, on the current state (interleaved runs)."""
+    from ab_models import kernels
+    from ab_models.neighbours import split_neighbour_list
+    nl = neighbour_list(tissue)
+    m = tissue.n_agents
+    t = time.perf_counter()
+    hptr, hmid, hnbr = split_neighbour_list(nl.ptr, nl.nbr, tissue.bond_ptr, kernels.NCHUNK)
+    t_split = time.perf_counter() - t
+    table = field.pair_table(1)
+    v = np.zeros((m, 3))
+    mob = np.ascontiguousarray(tissue.mobile)
+    f1 = np.empty((m, 3))
+    f2 = np.empty((m, 3))
+    part = np.zeros((kernels.NCHUNK, 6))
+
+    def full():
+        kernels.forces_nl_fast(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest,
+                               tissue.layer, table, 1, field.B, True, True, True, v, mob, nl.x0, f1, part)
+
+    def halfk():
+        kernels.forces_half_fast(tissue.positions, tissue.radius, hptr, hmid, hnbr, table, field.B, True, v, mob,
+                                 nl.x0, f2, part)
+    x = tissue.positions.copy()  # the step benchmarks move a copy
+    vv = np.zeros((m, 3))
+
+    def step_fused():
+        ik.fire_step(x, vv, f1, mob, 0.0, 0.1, 0.0, False)
+
+    def step_two_pass():
+        vmax2 = ik.fire_update(x, vv, f1, mob, 0.0, 0.1, 0.0, False)
+        ik.fire_move(x, vv, mob, 0.0, 1.0)
+    for fn in (full, halfk, step_fused, step_two_pass):
+        fn()
+    res = {k: [] for k in ("full", "half", "fused", "two")}
+    for _ in range(3):  # interleaved blocks: the same load for both variants
+        res["full"].append(_timed(full, 5))
+        res["half"].append(_timed(halfk, 5))
+        res["fused"].append(_timed(step_fused, 5))
+        res["two"].append(_timed(step_two_pass, 5))
+    med = {k: (float(np.median([a for a, _ in r])), float(np.median([c for _, c in r]))) for k, r in res.items()}
+    e = nl.n_entries
+    he = int(hptr[-1])
+    cross = int((hptr[1:] - hmid).sum())
+    return {"split_list_build_s": t_split, "split_list_entries": he, "split_list_cross_block_entries": cross,
+            "half_kernel_pair_evaluations": he, "full_kernel_pair_evaluations": e,
+            "half_vs_full_max_rel_diff": float(np.abs(f1 - f2).max() / np.abs(f1).max()),
+            "nl_fast_kernel_with_sums_s": med["full"][0], "nl_fast_kernel_with_sums_cpu_s": med["full"][1],
+            "half_kernel_with_sums_s": med["half"][0], "half_kernel_with_sums_cpu_s": med["half"][1],
+            "fire_step_fused_s": med["fused"][0], "fire_step_fused_cpu_s": med["fused"][1],
+            "fire_step_two_pass_s": med["two"][0], "fire_step_two_pass_cpu_s": med["two"][1],
+            "force_plus_step_s (nl_fast kernel with sums + fused step, no rebuild)": med["full"][0] + med["fused"][0],
+            "force_plus_step_cpu_s": med["full"][1] + med["fused"][1]}
+
+
 def main():
     res = {"machine": machine()}
     # warm-up (compilation) on a small problem
@@ -102,13 +177,16 @@ def main():
 
     d = ab.default_min_distance(R)
     t0 = time.perf_counter()
+    c0 = time.process_time()
     pts = ab.seed_poisson_disc(tube_inside, [0, -RO, -RO], [L, RO, RO], d, seed=0)
     t_seed = time.perf_counter() - t0
+    c_seed = time.process_time() - c0
     t1 = time.perf_counter()
     tissue = ab.make_tissue(pts, R, cutoff=CUTOFF)
     t_bond = time.perf_counter() - t1
     res["vessel_seeding"] = {"min_distance_mm": d, "agents": len(pts), "paper_agents": PAPER_AGENTS,
                              "count_error_pct": 100 * (len(pts) / PAPER_AGENTS - 1), "seed_s": t_seed,
+                             "seed_cpu_s (all threads)": c_seed,
                              "agents_per_s": len(pts) / t_seed, "make_tissue_s (morton sort + Numba cell-list bond CSR)": t_bond,
                              "seeded_and_bonded_s": t_seed + t_bond, "bonds": tissue.n_bonds}
     # the previous bond step (cKDTree pairs + lexsorted CSR), same points, same load
@@ -141,9 +219,18 @@ def main():
     tforce = float(np.median(times))
     # full FIRE iterations (from rest: the bench tissue is the seeded, unrelaxed one)
     n_it = 30
+    fused = [0]
+    _fire_step = ik.fire_step
+
+    def counting_fire_step(*a):
+        fused[0] += 1
+        return _fire_step(*a)
+    ik.fire_step = counting_fire_step
     rep = ab.equilibrate(tissue, field, tol=1e-12, max_iterations=n_it)
+    ik.fire_step = _fire_step
     t_fire = rep.wall_s / n_it
     nl = tissue._nlist
+    half = bench_half_and_step(tissue, field)
     # the previous kernel on the same tissue (before/after under the same load)
     from ab_models import kernels
     from ab_models.neighbours import merged_neighbour_list
@@ -206,13 +293,23 @@ def main():
                          "previous_kernel_s (forces_csr, int64 merged list)": t_old,
                          "previous_kernel_directed_evaluations_per_s": e / t_old,
                          "previous_neighbour_list_build_s": t_nl_old,
-                         "fire_iterations_in_15_min": 900.0 / t_fire}
+                         "fire_iterations_in_15_min": 900.0 / t_fire,
+                         "fire_iterations_with_fused_step (of 30)": fused[0]}
+    hs = half
+    fs = hs["force_plus_step_s (nl_fast kernel with sums + fused step, no rebuild)"]
+    hs["force_plus_step_directed_entries_per_s"] = e / fs
+    hs["force_plus_step_undirected_pairs_per_s"] = 0.5 * e / fs
+    res["force_step"]["this_round"] = hs
     nbytes = sum(getattr(tissue, k).nbytes for k in ("positions", "reference", "radius", "layer", "mobile",
                                                      "bond_ptr", "bond_nbr", "bond_rest", "order"))
     nbytes_nl = nl.ptr.nbytes + nl.nbr.nbytes + nl.n_contact.nbytes + nl.x0.nbytes
     res["memory"] = {"tissue_arrays_gib": nbytes / 2 ** 30, "neighbour_list_gib": nbytes_nl / 2 ** 30,
                      "process_peak_rss_gib (incl. seeding and cKDTree transients)":
                          resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20}
+    res["machine"]["loadavg_at_end"] = os.getloadavg()
+    before = "results/bench_ab_before.json"
+    if os.path.exists(before):
+        res["before_this_round"] = {"file": before, "note": "same script at the previous commit (see its machine block)"}
     out = "results/bench_ab.json"
     write_text_atomic(out, json.dumps(res, indent=2))
     print(json.dumps(res, indent=2))
