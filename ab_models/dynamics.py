@@ -74,6 +74,15 @@ def _current_list(tissue):
     return nl
 
 
+def _follow_sources(tissue, a=None, displacement=False):
+    """Mirror images follow their sources after a position update (``ab_models.symmetry``):
+    rows n_real.. of ``a`` (default tissue.positions) are set from their sources. No-op
+    for a tissue without images."""
+    im = tissue.images
+    if im is not None:
+        im.apply(tissue.positions if a is None else a, displacement)
+
+
 def neighbour_list(tissue):
     """The tissue's neighbour list, rebuilt if some agent moved more than skin/2."""
     nl = _current_list(tissue)
@@ -212,6 +221,7 @@ def equilibrate(tissue, field, tol=1e-3, max_iterations=20000, method="fire", pr
     if not np.all(np.isfinite(tissue.positions)):
         raise ABInputError("equilibrate: tissue positions contain NaN/inf; fix the input positions")
     t0 = time.perf_counter()
+    _follow_sources(tissue)
     fchar = characteristic_force(field, tissue.radius)
     kchar = characteristic_stiffness(field, tissue.radius)
     rmin = float(tissue.radius.min())
@@ -252,6 +262,7 @@ def equilibrate(tissue, field, tol=1e-3, max_iterations=20000, method="fire", pr
             if method == "overdamped":
                 a = min(a_stab, dmax / fmax)
                 ik.axpy_masked(tissue.positions, f, mobile, a)
+                _follow_sources(tissue)
             else:
                 dt = state["dt"]
                 reset = not stats[0] > 0
@@ -271,6 +282,7 @@ def equilibrate(tissue, field, tol=1e-3, max_iterations=20000, method="fire", pr
                 vmax2 = ik.fire_update(tissue.positions, v, f, mobile, dt, state["alpha"], ratio_vf, reset)
                 step = dt * np.sqrt(vmax2)
                 ik.fire_move(tissue.positions, v, mobile, dt, dmax / step if step > dmax else 1.0)
+                _follow_sources(tissue)
             it += 1
             state["iteration"] = it
             if bar is not None and it % 100 == 0:
@@ -321,6 +333,7 @@ def overdamped_relax(tissue, field, iterations, max_step=0.05, tol=0.0, f=None):
         if fmax < tol * fchar or n >= iterations or fmax == 0:
             return n, fmax / fchar
         ik.axpy_masked(tissue.positions, f, mobile, min(a_stab, dmax / fmax))
+        _follow_sources(tissue)
         n += 1
 
 
@@ -342,6 +355,10 @@ def follow_trajectory(tissue, field, increment, substeps=4, relax_iterations=50,
         raise ABInputError("follow_trajectory: increment contains NaN/inf")
     if int(substeps) < 1 or int(relax_iterations) < 0:
         raise ABInputError("follow_trajectory: substeps must be >= 1 and relax_iterations >= 0")
+    if tissue.images is not None:  # images move with their sources' increments
+        inc = inc.copy()
+        _follow_sources(tissue, inc, displacement=True)
+        _follow_sources(tissue)
     t0 = time.perf_counter()
     f = np.empty_like(tissue.positions)
     total = 0
@@ -355,9 +372,11 @@ def follow_trajectory(tissue, field, increment, substeps=4, relax_iterations=50,
     n_sub = int(substeps)
     for _ in range(n_sub):
         ik.add_all(tissue.positions, inc, 1.0 / n_sub)
+        _follow_sources(tissue)
         nl = tissue._nlist
         if nl is not None and nl.x0.shape == inc.shape:
             ik.add_all(nl.x0, inc, 1.0 / n_sub)
+            _follow_sources(tissue, nl.x0)
             nl.strain += grad / n_sub
         n, ratio = overdamped_relax(tissue, field, int(relax_iterations), max_step, tol, f)
         total += n

@@ -33,9 +33,13 @@ def box_mirror_walls(points: np.ndarray, lower, upper, depth: float) -> np.ndarr
 
 
 def relax_overlaps(points: np.ndarray, radius: float, walls: np.ndarray, B: float = 0.2,
-                   tol: float = 1e-2, max_iterations: int = 20000, progress: bool = False):
+                   tol: float = 1e-2, max_iterations: int = 20000, progress: bool = False,
+                   planes=(), image_depth: float | None = None):
     """Relax points (M,3) mm by Hertz repulsion alone with `walls` (G,3) held fixed.
 
+    planes: symmetry planes ``(axis, c)`` (``ab_models.symmetry``) across which the points
+    within ``image_depth`` mm (default 3 radius) get mirror images that move with them,
+    so the points slide along the plane without a wall or free surface there.
     Returns (relaxed points (M,3) in the input order, EquilibrationReport).
     """
     points = np.asarray(points, float)
@@ -43,11 +47,24 @@ def relax_overlaps(points: np.ndarray, radius: float, walls: np.ndarray, B: floa
     if not radius > 0:
         raise ABInputError(f"relax_overlaps: radius must be > 0 mm, got {radius!r}")
     both = np.concatenate([points, walls])
-    tissue = make_tissue(both, np.full(len(both), float(radius)), cutoff=1.0, rest_length="initial")
-    is_wall = tissue.order >= len(points)
-    tissue.mobile[:] = ~is_wall[:, None]
+    if planes:
+        from .symmetry import make_mirrored_tissue
+        depth = 3.0 * radius if image_depth is None else float(image_depth)
+        tissue = make_mirrored_tissue(both, float(radius), planes, depth,
+                                      image_of=np.arange(len(both)) < len(points), cutoff=1.0,
+                                      rest_length="initial")
+    else:
+        tissue = make_tissue(both, np.full(len(both), float(radius)), cutoff=1.0, rest_length="initial")
+    n = tissue.n_real
+    real = np.arange(tissue.n_agents) < n
+    is_wall = (tissue.order >= len(points)) & real
+    if planes:
+        tissue.mobile[is_wall] = False  # images and on-plane axes are already immobile
+    else:
+        tissue.mobile[:] = ~is_wall[:, None]
     report = equilibrate(tissue, ForceField(np.zeros(6), B=B), tol=tol,
                          max_iterations=max_iterations, progress=progress)
+    moved = real & ~is_wall
     out = np.empty_like(points)
-    out[tissue.order[~is_wall]] = tissue.positions[~is_wall]
+    out[tissue.order[moved]] = tissue.positions[moved]
     return out, report

@@ -24,6 +24,8 @@ class Tissue:
     * bonds as CSR over both directions: bond_ptr (M+1,) int64, bond_nbr (2K,) int64,
       bond_rest (2K,) float64 rest length (mm).
     * order (M,) int64: tissue agent i is input point order[i] (space-filling-curve sort).
+    * images None or an ``ab_models.symmetry.Images``: agents n_real..M-1 are mirror images
+      of real agents across symmetry planes (immobile; positions follow their sources).
     """
     positions: np.ndarray
     reference: np.ndarray
@@ -35,10 +37,16 @@ class Tissue:
     bond_rest: np.ndarray
     order: np.ndarray
     _nlist: object = field(default=None, repr=False, compare=False)
+    images: object = field(default=None, repr=False, compare=False)
 
     @property
     def n_agents(self):
         return int(self.positions.shape[0])
+
+    @property
+    def n_real(self):
+        """Agents that are not mirror images (all of them without images)."""
+        return self.n_agents if self.images is None else int(self.images.n_real)
 
     @property
     def n_bonds(self):

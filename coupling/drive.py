@@ -7,6 +7,12 @@ operator-split form of ISR3D's trajectory force). After the last step the lumen 
 FE-interpolated final positions and fixed on all axes; with ``ends="fixed"`` the agents within
 one agent diameter of either end plane are put at their interpolated x and fixed axially;
 then the rest are equilibrated (``ab_models.equilibrate``).
+
+A tissue with mirror images (``tissue.images``, ``ab_models.symmetry``) is driven through its
+real agents only: the operator has one row per real agent, and the images' increments and
+positions are their sources' mirrored ones; lumen and end fixing apply to real agents (the
+images follow). With ``mirror_ends`` the end agents are not fixed: the tissue's images
+across the end planes make those planes symmetry planes instead.
 """
 from __future__ import annotations
 
@@ -67,7 +73,8 @@ def _report_as_dict(report) -> dict:
 class _Applier:
     """W·values for a csr_matrix or a TrilinearInterpolation, (N,3) → (M,3)."""
 
-    def __init__(self, operator):
+    def __init__(self, operator, images=None):
+        self.images = images
         if isinstance(operator, TrilinearInterpolation):
             self.shape = operator.shape
             self._interp = operator
@@ -82,6 +89,12 @@ class _Applier:
         self._out = None
 
     def __call__(self, values):
+        """Displacements (N,3) -> (M,3) for every tissue agent (images mirrored)."""
+        out = self.real(values)
+        return out if self.images is None else self.images.extend(out, displacement=True)
+
+    def real(self, values):
+        """(N,3) -> (rows of W, 3): the real agents only."""
         if self._interp is not None:
             if self._out is None:
                 self._out = np.empty((self.shape[0], 3))
@@ -94,7 +107,7 @@ def _check_inputs(tissue, history, W: _Applier, ends, inner_radius, length, lume
         raise CouplingError(f"ends must be one of {ENDS}, got {ends!r}")
     if not isinstance(history, FEHistory):
         raise CouplingError(f"history must be a coupling.FEHistory (coupling.read_fe_history), got {type(history).__name__}")
-    M = tissue.positions.shape[0]
+    M = tissue.n_real
     N = history.nodes.shape[0]
     if W.shape != (M, N):
         raise CouplingError(f"operator has shape {W.shape}, expected ({M} agents, {N} FE nodes): build it on "
@@ -111,8 +124,8 @@ def _check_inputs(tissue, history, W: _Applier, ends, inner_radius, length, lume
                             "pass the geometry of the FE history")
     # The operator's rows must be the agents in tissue order: W·X_nodes reproduces tissue.reference
     # (exactly for points inside a cell, within the snap distance for snapped points).
-    ref_from_w = W(history.nodes)
-    dev = np.linalg.norm(ref_from_w - tissue.reference, axis=1).max() if M else 0.0
+    ref_from_w = W.real(history.nodes)
+    dev = np.linalg.norm(ref_from_w - tissue.reference[:M], axis=1).max() if M else 0.0
     if dev > float(np.min(tissue.radius)):
         raise CouplingError(f"operator rows do not match tissue.reference (an agent is {dev:.3g} mm from where W puts it); "
                             "build the operator on tissue.reference (the tissue's own agent order), not on the seeded points")
@@ -121,22 +134,26 @@ def _check_inputs(tissue, history, W: _Applier, ends, inner_radius, length, lume
 def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str, inner_radius: float, length: float,
                  lumen_depth: float | None = None, substeps: int = 4, relax_iterations: int = 50,
                  tol: float = 1e-3, max_iterations: int = 20000, progress: bool = True,
-                 method: str = "fire") -> DriveReport:
+                 method: str = "fire", mirror_ends: bool = False) -> DriveReport:
     """Drive ``tissue`` (ab_models.Tissue, changed in place) along the FE history (paper §2.3).
 
-    operator: W (M agents × N FE nodes) built on ``tissue.reference`` (a csr_matrix from
+    operator: W (M real agents × N FE nodes) built on ``tissue.reference[:tissue.n_real]``
+    (images excluded; a csr_matrix from
     :func:`coupling.interpolation_operator` or a :class:`TrilinearInterpolation`).
     ends: "free" or "fixed" (agents within one diameter of the end planes x = x_min and
     x_min + length fixed axially at their interpolated x). inner_radius, length, lumen_depth
     in mm (lumen_depth None: one agent diameter, 2·max radius). substeps, relax_iterations:
     per load step, passed to ``ab_models.follow_trajectory``; tol, max_iterations, method:
-    the final ``ab_models.equilibrate``. Returns a :class:`DriveReport`.
+    the final ``ab_models.equilibrate``. mirror_ends: the tissue has images across the end
+    planes (ends must be "fixed"); end agents are then left free. Returns a :class:`DriveReport`.
     """
     import ab_models
 
     t_start = time.perf_counter()
-    W = _Applier(operator)
+    W = _Applier(operator, tissue.images)
     _check_inputs(tissue, history, W, ends, inner_radius, length, lumen_depth)
+    if mirror_ends and ends != "fixed":
+        raise CouplingError("mirror_ends needs ends='fixed' (the end planes stay in place only then)")
     diameter = 2.0 * float(np.max(tissue.radius))
     depth = diameter if lumen_depth is None else float(lumen_depth)
     report = DriveReport(lumen_depth_mm=depth)
@@ -154,6 +171,7 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str, inne
                                              relax_iterations=relax_iterations)
             target = tissue.reference + W(disp[s])
             dev = float(np.linalg.norm(tissue.positions - target, axis=1).max()) if tissue.n_agents else 0.0
+            # (images deviate exactly as their sources: the maximum is that of the real agents)
             if not np.isfinite(dev):
                 raise ab_models.NumericalError(f"agent positions became NaN/inf at FE load step {s}; "
                                                "use more substeps or relax_iterations, or check the force field")
@@ -173,17 +191,20 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str, inne
 
     final = tissue.reference + W(disp[-1])
     r_ref = np.hypot(tissue.reference[:, 1], tissue.reference[:, 2])
-    lumen = r_ref <= inner_radius + depth
+    real = np.arange(tissue.n_agents) < tissue.n_real
+    lumen = (r_ref <= inner_radius + depth) & real
     tissue.positions[lumen] = final[lumen]
     tissue.mobile[lumen] = False
     report.lumen_agents = int(lumen.sum())
-    if ends == "fixed":
+    if ends == "fixed" and not mirror_ends:
         x0 = float(history.nodes[:, 0].min())
         xr = tissue.reference[:, 0]
-        end = (xr <= x0 + diameter) | (xr >= x0 + length - diameter)
+        end = ((xr <= x0 + diameter) | (xr >= x0 + length - diameter)) & real
         tissue.positions[end, 0] = final[end, 0]
         tissue.mobile[end, 0] = False
         report.end_agents = int(end.sum())
+    if tissue.images is not None:
+        tissue.images.apply(tissue.positions)
     tissue.invalidate()
 
     t0 = time.perf_counter()
@@ -193,12 +214,13 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str, inne
     report.equilibration = {k: v for k, v in _report_as_dict(eq).items()
                             if isinstance(v, (int, float, str, bool))}
     report.converged = bool(report.equilibration.get("converged", False))
-    d = tissue.positions - final
-    if tissue.n_agents:
+    n = tissue.n_real
+    d = tissue.positions[:n] - final[:n]
+    if n:
         report.final_max_deviation_mm = float(np.linalg.norm(d, axis=1).max())
         report.final_rms_deviation_mm = float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
-        r_ab = np.hypot(tissue.positions[:, 1], tissue.positions[:, 2])
-        r_fe = np.hypot(final[:, 1], final[:, 2])
+        r_ab = np.hypot(tissue.positions[:n, 1], tissue.positions[:n, 2])
+        r_fe = np.hypot(final[:n, 1], final[:n, 2])
         report.final_max_radial_deviation_mm = float(np.abs(r_ab - r_fe).max())
     report.wall_s = time.perf_counter() - t_start
     return report

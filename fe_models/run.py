@@ -155,10 +155,16 @@ def build_mesh(settings, comm):
 
     if settings["mesh_file"]:
         return read_mesh_file(settings["mesh_file"], comm)
+    # mesh.n_circumferential counts the hexes around the full circumference (scene key);
+    # a quarter sector has a quarter of them (tube_mesh takes the sector's own count).
+    nt = settings["n_circumferential"]
+    if settings["sector"] == "quarter":
+        if nt % 4:
+            raise FEInputError(f"mesh.n_circumferential = {nt} must be a multiple of 4 for a quarter sector")
+        nt //= 4
     return tube_mesh(settings["length_mm"], settings["inner_radius_mm"],
                      settings["outer_radius_mm"], settings["n_radial"],
-                     settings["n_circumferential"], settings["n_axial"],
-                     settings["sector"], comm)
+                     nt, settings["n_axial"], settings["sector"], comm)
 
 
 def _cell_material(femesh, bounds):

@@ -20,6 +20,9 @@ from .binning import COMPONENTS, BinGrid, compare_bins, cylindrical_components
 from .report import table_markdown, write_bins_csv, write_heatmaps
 
 PAPER_AGENTS = 1_767_269
+#: agents snapped onto a symmetry plane keep this x min_distance from each other
+#: (`seed_agents`; pairs from the two sides of the plane could otherwise nearly coincide)
+PLANAR_DISTANCE = 0.8
 PAPER_WALL_VOLUME_MM3 = math.pi * (2.32**2 - 1.26**2) * 4.5
 
 
@@ -71,8 +74,27 @@ def _fe_stage(scene: dict, stage: Path, comm, progress: bool) -> dict:
     return run_pressurization(scene, stage, comm=comm, progress=progress)
 
 
+def symmetry_planes(scene: dict, x_range) -> list[tuple[int, float]]:
+    """Symmetry planes (axis, position mm) across which the agents are mirrored
+    (``ab_models.symmetry``): y = 0 and z = 0 for a quarter sector, the end planes
+    x = x_range[0], x_range[1] with ``coupling.mirror_ends``. Empty for a full tube."""
+    planes = []
+    if scene["geometry"]["sector"] == "quarter":
+        planes += [(1, 0.0), (2, 0.0)]
+    if scene["coupling"]["mirror_ends"]:
+        planes += [(0, float(x_range[0])), (0, float(x_range[1]))]
+    return planes
+
+
 def seed_agents(scene: dict, history) -> tuple[np.ndarray, dict]:
-    """Seed the wall of the FE reference mesh with agents (paper §2.3). Returns (M,3) mm."""
+    """Seed the wall of the FE reference mesh with agents (paper §2.3). Returns (M,3) mm.
+
+    With symmetry planes (`symmetry_planes`) the wall is sampled to min_distance/2 beyond
+    each plane and the band within min_distance/2 of the plane is snapped onto it
+    (``ab_models.symmetry.snap_to_planes``): those agents are their own mirror images, the
+    band keeps the full vessel's agent count, and no agent is closer than min_distance to
+    an image; snapped agents closer than PLANAR_DISTANCE x min_distance on the plane are
+    thinned out (a few: those from the two sides that were nearly above each other)."""
     import ab_models
     import coupling
 
@@ -81,6 +103,7 @@ def seed_agents(scene: dict, history) -> tuple[np.ndarray, dict]:
     radius = a["radius_mm"]
     min_distance = a["min_distance_mm"] or ab_models.default_min_distance(radius, seeding=a["seeding"])
     nodes, cells = history.nodes, history.cells
+    planes = symmetry_planes(scene, (nodes[:, 0].min(), nodes[:, 0].max()))
     t0 = time.perf_counter()
     if a["seeding"] == "per_cell":
         corners = nodes[cells]
@@ -98,42 +121,61 @@ def seed_agents(scene: dict, history) -> tuple[np.ndarray, dict]:
             r = np.hypot(points[:, 1], points[:, 2])
             ok = (r >= ri) & (r <= ro)
             if quarter:
-                ok &= (points[:, 1] >= 0) & (points[:, 2] >= 0)
+                half = 0.5 * min_distance
+                ok &= (points[:, 1] >= -half) & (points[:, 2] >= -half)
+            if planes:  # the box reaches min_distance/2 beyond the planes, x only at mirrored ends
+                half = 0.5 * min_distance if scene["coupling"]["mirror_ends"] else 0.0
+                ok &= (points[:, 0] >= x_lo - half) & (points[:, 0] <= x_hi + half)
             return ok
 
         lower, upper = nodes.min(axis=0), nodes.max(axis=0)
+        if planes:
+            lower = lower - 0.5 * min_distance
+            upper = upper + 0.5 * min_distance
+            x_lo, x_hi = nodes[:, 0].min(), nodes[:, 0].max()
         points = ab_models.seed_poisson_disc(inside, lower, upper, min_distance, seed=a["seed"])
+    if planes:
+        from ab_models.symmetry import snap_to_planes
+        points = snap_to_planes(points, planes, 0.5 * min_distance, PLANAR_DISTANCE * min_distance)
     info = {"min_distance_mm": float(min_distance), "seeding": a["seeding"],
             "seed_wall_s": time.perf_counter() - t0, "seeded": int(len(points))}
     return points, info
 
 
-def mirror_ghosts(points: np.ndarray, scene: dict, depth: float, x_range) -> np.ndarray:
+def mirror_ghosts(points: np.ndarray, scene: dict, depth: float, x_range, planes=()) -> np.ndarray:
     """Mirror images (G,3) of the agents within `depth` mm of the tube's lumen, outer surface
     and ends, reflected across that surface (radially for the cylinders, in x for the ends).
     Held fixed, they form walls as dense as the tissue that keep a relaxing tissue inside the
-    FE domain without a free surface."""
+    FE domain without a free surface. With symmetry `planes` the walls are made from the
+    agents and their images across the planes (so the walls continue across a cut plane), and
+    an end plane that is a symmetry plane gets no wall."""
     g = scene["geometry"]
     ri, ro = g["inner_radius_mm"], g["outer_radius_mm"]
     x0, x1 = x_range
+    if planes:
+        from ab_models.symmetry import image_specs
+        src, sign, offset = image_specs(points, planes, depth)
+        points = np.concatenate([points, sign * points[src] + offset])
+    mirrored_x = {c for axis, c in planes if axis == 0}
     r = np.hypot(points[:, 1], points[:, 2])
-    ghosts = []
+    ghosts, sources = [], []
     for surface, near in ((ri, r < ri + depth), (ro, r > ro - depth)):
         p = points[near].copy()
         scale = (2 * surface - r[near]) / r[near]
         p[:, 1] *= scale
         p[:, 2] *= scale
         ghosts.append(p)
+        sources.append(points[near])
     for plane, near in ((x0, points[:, 0] < x0 + depth), (x1, points[:, 0] > x1 - depth)):
+        if float(plane) in mirrored_x:
+            continue
         p = points[near].copy()
         p[:, 0] = 2 * plane - p[:, 0]
         ghosts.append(p)
+        sources.append(points[near])
     ghosts = np.concatenate(ghosts)
     # an agent exactly on a surface would coincide with its own image
-    keep = np.linalg.norm(ghosts - np.concatenate([points[np.hypot(points[:, 1], points[:, 2]) < ri + depth],
-                                                     points[r > ro - depth],
-                                                     points[points[:, 0] < x0 + depth],
-                                                     points[points[:, 0] > x1 - depth]]), axis=1) > 1e-9 * depth
+    keep = np.linalg.norm(ghosts - np.concatenate(sources), axis=1) > 1e-9 * depth
     return ghosts[keep]
 
 
@@ -142,11 +184,14 @@ def relax_seeded(points: np.ndarray, radius: float, scene: dict, x_range, max_it
     """Resolve the overlaps of a seeded tissue by Hertz repulsion alone, confined to the FE
     domain by fixed mirror-image walls (`mirror_ghosts`). Returns (points (M,3), report)."""
     import ab_models
+    from ab_models.symmetry import image_depth
 
-    walls = mirror_ghosts(points, scene, 2 * radius, x_range)
+    planes = symmetry_planes(scene, x_range)
+    walls = mirror_ghosts(points, scene, 2 * radius, x_range, planes)
     return ab_models.relax_overlaps(points, radius, walls, B=scene["agents"]["repulsion_b_mpa"],
                                     tol=scene["agents"]["seed_equilibrium_tol"],
-                                    max_iterations=max_iterations, progress=progress)
+                                    max_iterations=max_iterations, progress=progress,
+                                    planes=planes, image_depth=image_depth(radius, 1.0))
 
 
 def _boundary_layer(points: np.ndarray, scene: dict, depth: float) -> np.ndarray:
@@ -239,30 +284,42 @@ def _agent_stage(scene: dict, stage: Path, fe_summary: dict, items: set, progres
                                  rest_length=a["rest_length"])
     radii = np.full(len(points), a["radius_mm"])
     pre = None
+    x_range = (history.nodes[:, 0].min(), history.nodes[:, 0].max())
+    planes = symmetry_planes(scene, x_range)
     if a["equilibrate_seeded"]:
-        x_range = (history.nodes[:, 0].min(), history.nodes[:, 0].max())
         points, pre = relax_seeded(points, a["radius_mm"], scene, x_range, c["max_iterations"], progress)
     # Bonds on the relaxed tissue: with rest_length "initial" the reference state carries no
     # bond pre-tension; with "contact" every bond longer than R_i + R_j pulls from the start,
     # and the tissue is equilibrated once more with its surface layer held in place.
-    tissue = ab_models.make_tissue(points, radii, cutoff=a["bond_cutoff"], rest_length=a["rest_length"])
+    if planes:
+        from ab_models.symmetry import image_depth, make_mirrored_tissue
+        tissue = make_mirrored_tissue(points, radii, planes, image_depth(a["radius_mm"], a["bond_cutoff"]),
+                                      cutoff=a["bond_cutoff"], rest_length=a["rest_length"])
+    else:
+        tissue = ab_models.make_tissue(points, radii, cutoff=a["bond_cutoff"], rest_length=a["rest_length"])
+    n_real = tissue.n_real
     if a["equilibrate_seeded"] and a["rest_length"] == "contact":
-        tissue.mobile[:] = ~_boundary_layer(tissue.positions, scene, 2 * a["radius_mm"])[:, None]
+        held = tissue.mobile.copy()  # images and on-plane axes stay immobile
+        tissue.mobile[:n_real] &= ~_boundary_layer(tissue.positions[:n_real], scene, 2 * a["radius_mm"])[:, None]
         pre = ab_models.equilibrate(tissue, field, tol=a["seed_equilibrium_tol"],
                                     max_iterations=c["max_iterations"], progress=progress)
-        tissue.mobile[:] = True
+        tissue.mobile[:] = held
         tissue.reference[:] = tissue.positions
     # Agents seeded in the true annulus lie up to a few um outside the faceted FE walls, and
     # equilibration may push surface agents out by a fraction of a radius: both are snapped
     # onto the nearest cell within one agent radius (coupling's documented policy).
-    operator = coupling.build_interpolation(history.nodes, history.cells, tissue.reference,
+    operator = coupling.build_interpolation(history.nodes, history.cells, tissue.reference[:n_real],
                                             snap_tolerance=a["radius_mm"])
     drive = coupling.drive_tissue(
         tissue, field, history, operator, ends=scene["loading"]["ends"],
         inner_radius=g["inner_radius_mm"], length=g["length_mm"],
         lumen_depth=c["lumen_depth_mm"] or None, substeps=c["substeps"],
         relax_iterations=c["relax_iterations"], tol=c["equilibrium_tol"],
-        max_iterations=c["max_iterations"], progress=progress)
+        max_iterations=c["max_iterations"], progress=progress, mirror_ends=c["mirror_ends"])
+    images = tissue.images.count if tissue.images is not None else 0
+    from ab_models.symmetry import real_agents
+    mirrored = tissue  # real agents + images: forces and virial of the real agents include the image bonds
+    tissue = real_agents(mirrored)  # radii, bins, counts and files: the real agents only
 
     # Radii: the AB surfaces against the FE ones at the same material points.
     final_fe = tissue.reference + operator.apply(history.displacement[-1])
@@ -286,7 +343,9 @@ def _agent_stage(scene: dict, stage: Path, fe_summary: dict, items: set, progres
                      "outer_radius_mm": g["outer_radius_mm"], "sector": g["sector"]},
         "material": fe_summary["material"],
         "fe": fe_summary["fe"],
-        "ab": {"agents": int(tissue.n_agents), "bonds": int(tissue.n_bonds),
+        "ab": {"agents": int(tissue.n_agents), "bonds": int(tissue.n_bonds), "images": int(images),
+               "image_bonds": int(mirrored.n_bonds - tissue.n_bonds),
+               "symmetry_planes": [[int(ax), float(pos)] for ax, pos in planes],
                "inner_radius_mm": radii["ab_inner"], "outer_radius_mm": radii["ab_outer"],
                "wall_s": ab_wall, **seed_info,
                "bond_coefficients_mpa": [float(v) for v in bond_coefficients(scene)],
@@ -298,7 +357,7 @@ def _agent_stage(scene: dict, stage: Path, fe_summary: dict, items: set, progres
         volume = None
         if scene["analysis"]["stress_volume"] == "tissue":
             volume = _deformed_wall_volume(history, scene) / tissue.n_agents
-        virial = ab_models.tissue_virial_stress(tissue, field, volume=volume)
+        virial = ab_models.tissue_virial_stress(mirrored, field, volume=volume)[:tissue.n_agents]
         ab_cyl = cylindrical_components(tissue.positions, virial)
         fe_cyl = np.asarray(history.cell_stress_cylindrical)
         fe_pts = np.asarray(history.cell_centre_deformed)

@@ -152,6 +152,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
                               *_int_range(1, 10**8)),
         "lumen_depth_mm": Key(0.0, float, "mm", "Agents within this depth of the lumen are fixed "
                               "after driving; 0 means one agent diameter.", _nonneg, ">= 0"),
+        "mirror_ends": Key(False, bool, "-", "Mirror the agents across the two end planes "
+                           "(x' = 2 x_end - x) instead of fixing the end agents axially, so a short "
+                           "slab models the mid-length of a long tube; only with loading.ends = "
+                           "'fixed'."),
     },
     "analysis": {
         "bin_mm": Key(0.32, float, "mm", "Edge of the square (x, r) bins (paper: 0.32 mm).",
@@ -238,6 +242,9 @@ def _cross_checks(scene: dict) -> None:
         if m["n_axial"] % 2:
             raise SceneError(f"mesh.n_axial = {m['n_axial']} must be even (a node plane at "
                              "mid-length holds the free-ends case)")
+    if scene["coupling"]["mirror_ends"] and scene["loading"]["ends"] != "fixed":
+        raise SceneError(f"coupling.mirror_ends = true needs loading.ends = 'fixed' (got "
+                         f"{scene['loading']['ends']!r}): only fixed end planes stay in place")
     coeffs = scene["material"]["coefficients_mpa"]
     if coeffs and coeffs[0] <= 0:
         raise SceneError(f"material.coefficients_mpa: C10 = {coeffs[0]} must be > 0")

@@ -69,7 +69,8 @@ def test_refinement_reduces_error(tmp_path):
 
 def test_quarter_sector_equals_full_tube(tmp_path):
     full = run(tmp_path, "full", nt=16)["fe"]
-    quarter = run(tmp_path, "quarter", nt=4, geometry__sector="quarter")["fe"]
+    # mesh.n_circumferential counts the full circumference: the quarter has 16 / 4 = 4 columns
+    quarter = run(tmp_path, "quarter", nt=16, geometry__sector="quarter")["fe"]
     assert quarter["sector"] == "quarter" and quarter["cells"] == full["cells"] // 4
     assert quarter["inner_radius_mm"] == pytest.approx(full["inner_radius_mm"], rel=1e-9)
     assert quarter["outer_radius_mm"] == pytest.approx(full["outer_radius_mm"], rel=1e-9)
