@@ -62,6 +62,16 @@ class Images:
         else:
             a[n:n + self.count] = self.sign * a[self.src] + self.offset
 
+    def share(self) -> np.ndarray:
+        """(n_real,) share of each real agent in the modelled domain: 1, but 1/2 for an
+        agent on one symmetry plane and 1/4 on two (half of it, in the mirrored
+        configuration, lies beyond each plane). Their sum is the number of agents the
+        domain holds, which sets the tissue volume per agent."""
+        w = np.ones(self.n_real)
+        if self.planar is not None and len(self.planar):
+            w *= 0.5 ** np.bincount(self.planar, minlength=self.n_real)
+        return w
+
     def extend(self, real: np.ndarray, displacement: bool = True) -> np.ndarray:
         """(n_real,3) values of the real agents -> (n_real+G,3) with the image rows filled."""
         out = np.empty((self.n_real + self.count, 3))
@@ -220,6 +230,13 @@ def snap_to_planes(points, planes, band, min_planar=0.0, keep_radius=True):
                     drop[j] = True
             p = np.delete(p, idx[drop], axis=0)
     return p
+
+
+def agent_share(t: Tissue) -> np.ndarray:
+    """(n_real,) share of each real agent in the domain (:meth:`Images.share`; all 1
+    without images)."""
+    images = getattr(t, "images", None)
+    return np.ones(t.n_agents) if images is None else images.share()
 
 
 def real_agents(t: Tissue) -> Tissue:

@@ -360,9 +360,13 @@ def _agent_stage(scene: dict, stage: Path, fe_summary: dict, items: set, progres
 
     if items & {"virial", "bins", "table", "heatmaps", "agents_vtp"}:
         ta = time.perf_counter()
+        # An agent on a symmetry plane is half inside the domain (a quarter on two planes):
+        # it counts so in the volume per agent and in the bin averages.
+        from ab_models.symmetry import agent_share
+        share = agent_share(mirrored)
         volume = None
         if scene["analysis"]["stress_volume"] == "tissue":
-            volume = _deformed_wall_volume(history, scene) / tissue.n_agents
+            volume = _deformed_wall_volume(history, scene) / float(share.sum())
         virial = ab_models.tissue_virial_stress(mirrored, field, volume=volume)[:tissue.n_agents]
         ab_cyl = cylindrical_components(tissue.positions, virial)
         fe_cyl = np.asarray(history.cell_stress_cylindrical)
@@ -372,7 +376,7 @@ def _agent_stage(scene: dict, stage: Path, fe_summary: dict, items: set, progres
         grid = BinGrid.covering((deformed_nodes[:, 0].min(), deformed_nodes[:, 0].max()),
                                 (r_nodes.min(), r_nodes.max()), scene["analysis"]["bin_mm"])
         fe_mean, fe_count = grid.average(fe_pts, fe_cyl)
-        ab_mean, ab_count = grid.average(tissue.positions, ab_cyl)
+        ab_mean, ab_count = grid.average(tissue.positions, ab_cyl, weights=share)
         stress = compare_bins(fe_mean, ab_mean, fe_count, ab_count,
                               scene["analysis"]["min_bin_count"])
         summary["stress"] = stress

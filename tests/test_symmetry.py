@@ -177,3 +177,19 @@ def test_coarse_quarter_and_slab_run_end_to_end(tmp_path, case):
     assert abs(s["ab"]["outer_radius_mm"] - s["fe"]["outer_radius_mm"]) < 0.1
     assert s["stress"]["circumferential"]["ab_mean_mpa"] > 0
     assert s["ab"]["drive"]["converged"]
+
+
+def test_agents_on_planes_count_by_their_share():
+    """An agent on one plane is half inside the domain, on two planes a quarter: that is
+    its weight in the volume per agent and in the bin averages."""
+    from ab_models.symmetry import agent_share
+    pts = _block(n_on_plane=3)
+    corner = np.array([[0.3, 0.0, 0.25]])  # on y = 0 and on x = 0.3
+    pts = np.concatenate([pts, corner])
+    t = _mirrored(pts)
+    w = agent_share(t)
+    on = np.bincount(t.images.planar, minlength=t.n_real)
+    assert on.max() == 2 and (on == 1).sum() == 3
+    np.testing.assert_array_equal(w, 0.5 ** on)
+    assert w.sum() == pytest.approx(len(pts) - 3 * 0.5 - 0.75)
+    np.testing.assert_array_equal(agent_share(ab_models.make_tissue(pts, R, cutoff=CUT)), np.ones(len(pts)))
