@@ -152,8 +152,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                         "their trajectories.", *_int_range(1, 1000)),
         "relax_iterations": Key(50, int, "-", "Relaxation iterations after each sub-step.",
                                 *_int_range(0, 100000)),
-        "equilibrium_tol": Key(1e-3, float, "-", "Equilibrium when the largest residual force "
-                               "< tol x characteristic force.", _positive, "> 0"),
+        "equilibrium_tol": Key(1e-4, float, "-", "Equilibrium when the largest residual force "
+                               "< tol x characteristic force (ISR3D uses 1e-3, which can stop the "
+                               "wall's slow outward relaxation early).", _positive, "> 0"),
         "max_iterations": Key(20000, int, "-", "Iteration limit of the final equilibration.",
                               *_int_range(1, 10**8)),
         "lumen_depth_mm": Key(0.0, float, "mm", "Agents within this depth of the lumen are fixed "

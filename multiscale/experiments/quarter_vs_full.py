@@ -172,16 +172,22 @@ def main(argv=None) -> int:
         keep = set(args.only.split(","))
         plan = [c for c in plan if c[0] in keep]
     runs = {label: run_case(label, scene, ov, args.out, args.reuse) for label, scene, ov in plan}
-    comps = {"quarter vs full, ends fixed": compare(runs["full_fixed_s0"], runs["quarter_fixed_s0"]),
-             "slab vs full at mid-length, ends fixed": compare(
-                 runs["full_fixed_s0"], runs["slab_s0"], _mid_bins(runs["full_fixed_s0"]["bins"]))}
-    comps["slab vs full at mid-length, ends fixed"]["ref_x_bins"] = _mid_bins(runs["full_fixed_s0"]["bins"])
-    if "full_fixed_s1" in runs:
-        comps["noise: full seed 1 vs full seed 0"] = compare(runs["full_fixed_s0"], runs["full_fixed_s1"])
-        comps["noise: quarter seed 1 vs quarter seed 0"] = compare(runs["quarter_fixed_s0"], runs["quarter_fixed_s1"])
-        comps["quarter seed 1 vs full seed 0"] = compare(runs["full_fixed_s0"], runs["quarter_fixed_s1"])
-    if "quarter_free_s0" in runs:
-        comps["quarter vs full, ends free"] = compare(runs["full_free_s0"], runs["quarter_free_s0"])
+    pairs = [("quarter vs full, ends fixed", "full_fixed_s0", "quarter_fixed_s0"),
+             ("slab vs full at mid-length, ends fixed", "full_fixed_s0", "slab_s0"),
+             ("noise: full seed 1 vs full seed 0", "full_fixed_s0", "full_fixed_s1"),
+             ("noise: quarter seed 1 vs quarter seed 0", "quarter_fixed_s0", "quarter_fixed_s1"),
+             ("quarter seed 1 vs full seed 0", "full_fixed_s0", "quarter_fixed_s1"),
+             ("quarter vs full, ends free", "full_free_s0", "quarter_free_s0")]
+    comps = {}
+    for name, ref, test in pairs:
+        if ref not in runs or test not in runs:
+            continue  # a run left out of the plan (--only)
+        if test == "slab_s0":
+            mid = _mid_bins(runs[ref]["bins"])
+            comps[name] = compare(runs[ref], runs[test], mid)
+            comps[name]["ref_x_bins"] = mid
+        else:
+            comps[name] = compare(runs[ref], runs[test])
     res = {"command": "python -m multiscale.experiments.quarter_vs_full " + " ".join(argv or sys.argv[1:]),
            "date": time.strftime("%Y-%m-%d %H:%M"), "runs": list(runs.values()), "comparisons": comps}
     from multiscale.atomic import write_json, write_text

@@ -1,6 +1,6 @@
 """Speed-accuracy trade-off study (issue 5): error against cost for every knob that costs time.
 
-    python -m multiscale.experiments.tradeoff [--knobs mesh,radius,steps,tol] [--quick]
+    python -m multiscale.experiments.tradeoff [--knobs mesh,radius,steps,tol,relax] [--quick]
         [--reuse KNOB:VALUE=RUN_DIR ...]
 
 One knob at a time is swept from a base scene (the default scene, ends fixed); every run is
@@ -45,7 +45,8 @@ KNOBS = {
              for nr, nt, nx in [(2, 16, 10), (4, 32, 18), (8, 64, 36), (12, 96, 54)]],
     "radius": [(f"{r}", [f"agents.radius_mm={r}"]) for r in (0.06, 0.045, 0.03, 0.0225, 0.015)],
     "steps": [(f"{n}", [f"loading.load_steps={n}"]) for n in (1, 2, 5, 10)],
-    "tol": [(f"{t:g}", [f"coupling.equilibrium_tol={t}"]) for t in (1e-1, 3e-2, 1e-2, 3e-3, 1e-3)],
+    "tol": [(f"{t:g}", [f"coupling.equilibrium_tol={t}"]) for t in (1e-2, 1e-3, 3e-4, 1e-4, 3e-5)],
+    "relax": [(f"{n}", [f"coupling.relax_iterations={n}"]) for n in (0, 5, 10, 25, 50, 100)],
 }
 QUICK = {"radius": 0.045}
 BUDGETS_PCT = (20.0, 10.0, 5.0, 2.0)
@@ -220,7 +221,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--knobs", default="mesh,radius,steps,tol")
+    p.add_argument("--knobs", default="mesh,radius,steps,tol,relax")
     p.add_argument("--base", default="default", help="base scene (name or TOML path)")
     p.add_argument("--quick", action="store_true", help="coarser agents for the non-radius knobs")
     p.add_argument("--results", type=Path, default=RESULTS)
