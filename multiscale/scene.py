@@ -150,7 +150,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "coupling": {
         "substeps": Key(4, int, "-", "Sub-steps of each FE load step while agents follow "
                         "their trajectories.", *_int_range(1, 1000)),
-        "relax_iterations": Key(50, int, "-", "Relaxation iterations after each sub-step.",
+        "relax_iterations": Key(10, int, "-", "Relaxation iterations after each sub-step (the "
+                                "final state does not depend on it: results/tradeoff.md, knob relax).",
                                 *_int_range(0, 100000)),
         "equilibrium_tol": Key(1e-4, float, "-", "Equilibrium when the largest residual force "
                                "< tol x characteristic force (ISR3D uses 1e-3, which can stop the "
