@@ -40,6 +40,9 @@ def case_main(argv):
     ap.add_argument("--ends", default="fixed")
     ap.add_argument("--linear", default="auto")
     ap.add_argument("--json", required=True)
+    ap.add_argument("--load-steps", type=int, default=5)
+    ap.add_argument("--pressure-kpa", type=float, default=None)
+    ap.add_argument("--petsc", default="{}", help="JSON {option: value} set under the KSP's prefix")
     a = ap.parse_args(argv)
     from mpi4py import MPI
 
@@ -48,8 +51,11 @@ def case_main(argv):
     comm = MPI.COMM_WORLD
     nr, nt, nx = a.case
     scene = {"mesh": {"n_radial": nr, "n_circumferential": nt, "n_axial": nx},
-             "loading": {"ends": a.ends, "load_steps": 5},
+             "loading": {"ends": a.ends, "load_steps": a.load_steps},
              "solver": {"linear": a.linear}, "output": {"items": ["fe_history"]}}
+    if a.pressure_kpa is not None:
+        scene["loading"]["pressure_kpa"] = a.pressure_kpa
+    applied = _patch_petsc_options(json.loads(a.petsc))
     with tempfile.TemporaryDirectory() as tmp:
         tmp = comm.bcast(tmp, root=0)
         cpu0, t0 = time.process_time(), time.perf_counter()
@@ -63,7 +69,50 @@ def case_main(argv):
         fe["case_wall_s"] = wall
         fe["cpu_s_per_rank"] = cpus
         fe["peak_rss_gib_per_rank"] = rss
+        fe["petsc_options"] = applied
         pathlib.Path(a.json).write_text(json.dumps(fe))
+
+
+def _patch_petsc_options(extra):
+    """Benchmark-only tuning: after PressurizedTube sets up its KSP, put ``extra``
+    ({option: value}, without the leading '-') under the KSP's options prefix and re-read
+    them; MUMPS options (mat_mumps_icntl_7, ...) are read when the factor is created.
+    Returns a record that is filled with the values MUMPS reports after the first solve.
+    The solver module itself is not changed."""
+    applied = {"requested": dict(extra), "mumps_icntl_seen": {}}
+    if not extra:
+        return applied
+    from petsc4py import PETSc
+
+    from fe_models import solver
+
+    orig_setup, orig_solve = solver.PressurizedTube._setup_ksp, solver.PressurizedTube._linear_solve
+
+    def setup(self):
+        orig_setup(self)
+        prefix = self.ksp.getOptionsPrefix()
+        if not prefix:
+            prefix = f"bench_{id(self)}_"
+            self.ksp.setOptionsPrefix(prefix)
+        opts = PETSc.Options()
+        for k, v in extra.items():
+            opts[prefix + k] = v
+        self.ksp.setFromOptions()
+        applied["prefix"] = prefix
+
+    def linear_solve(self, rtol):
+        out = orig_solve(self, rtol)
+        if not applied["mumps_icntl_seen"]:
+            try:
+                F = self.ksp.getPC().getFactorMatrix()
+                applied["mumps_icntl_seen"] = {str(i): F.getMumpsIcntl(i) for i in (7, 14, 35)}
+            except Exception as exc:   # not a MUMPS factorisation
+                applied["mumps_icntl_seen"] = {"n/a": type(exc).__name__}
+        return out
+
+    solver.PressurizedTube._setup_ksp = setup
+    solver.PressurizedTube._linear_solve = linear_solve
+    return applied
 
 
 def mpirun(n):
@@ -76,11 +125,19 @@ def mpirun(n):
     return cmd + ["--oversubscribe", "-n", str(n)]
 
 
-def run_case(size, ranks, ends="fixed", linear="auto"):
+def run_case(size, ranks, ends="fixed", linear="auto", load_steps=5, pressure_kpa=None,
+             petsc=None, timeout=None):
+    """One pressurisation in a subprocess; returns the row dict (see the module docstring).
+    ``load_steps``/``pressure_kpa``: a shorter ramp (e.g. only the first load step);
+    ``petsc``: {option: value} applied under the solver's KSP prefix (benchmark-only
+    tuning); ``timeout`` (s): raises subprocess.TimeoutExpired."""
     with tempfile.TemporaryDirectory() as tmp:
         js = pathlib.Path(tmp) / "case.json"
         cmd = [sys.executable, "-m", "multiscale.experiments.bench_fe", "--_case",
-               "--case", *map(str, size), "--ends", ends, "--linear", linear, "--json", str(js)]
+               "--case", *map(str, size), "--ends", ends, "--linear", linear, "--json", str(js),
+               "--load-steps", str(load_steps), "--petsc", json.dumps(petsc or {})]
+        if pressure_kpa is not None:
+            cmd += ["--pressure-kpa", repr(float(pressure_kpa))]
         if ranks > 1:
             pre = mpirun(ranks)
             if pre is None:
@@ -89,7 +146,7 @@ def run_case(size, ranks, ends="fixed", linear="auto"):
         env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
         load0 = os.getloadavg()[0]
         t0 = time.perf_counter()
-        proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
         wall = time.perf_counter() - t0
         load1 = os.getloadavg()[0]
         if proc.returncode != 0:
@@ -118,6 +175,7 @@ def run_case(size, ranks, ends="fixed", linear="auto"):
         "peak_rss_gib_per_rank": fe["peak_rss_gib_per_rank"],
         "load_average": [load0, load1], "inner_radius_mm": fe["inner_radius_mm"],
         "outer_radius_mm": fe["outer_radius_mm"],
+        "petsc_options": fe.get("petsc_options"),
     }
 
 
