@@ -57,7 +57,7 @@ def test_quick_fe_and_study_structure(tmp_path):
         assert r["dofs"] > 0 and r["time_s"] > 0 and r["newton_iterations"] > 0
     assert isinstance(fe["fit"]["exponent"], float)
     assert set(fe["parts_fit"]) == {"assembly_s_per_iteration", "solve_reusing_s_per_iteration",
-                                    "factorization_s"}
+                                    "factorization_s", "time_s_load_corrected"}
     summ = {s["stage"]: s for s in res["summary"]}
     assert summ["fe_newton"]["target"] == 1.3
     study = res["fe_solver_study"]["variants"]

@@ -80,8 +80,6 @@ def _patch_petsc_options(extra):
     Returns a record that is filled with the values MUMPS reports after the first solve.
     The solver module itself is not changed."""
     applied = {"requested": dict(extra), "mumps_icntl_seen": {}}
-    if not extra:
-        return applied
     from petsc4py import PETSc
 
     from fe_models import solver
@@ -90,6 +88,8 @@ def _patch_petsc_options(extra):
 
     def setup(self):
         orig_setup(self)
+        if not extra:
+            return
         prefix = self.ksp.getOptionsPrefix()
         if not prefix:
             prefix = f"bench_{id(self)}_"
@@ -106,6 +106,8 @@ def _patch_petsc_options(extra):
             try:
                 F = self.ksp.getPC().getFactorMatrix()
                 applied["mumps_icntl_seen"] = {str(i): F.getMumpsIcntl(i) for i in (7, 14, 35)}
+                # INFOG(7): ordering used (0 AMD, 2 AMF, 3 SCOTCH, 4 PORD, 5 METIS, 6 QAMD)
+                applied["mumps_infog7_ordering_used"] = F.getMumpsInfog(7)
             except Exception as exc:   # not a MUMPS factorisation
                 applied["mumps_icntl_seen"] = {"n/a": type(exc).__name__}
         return out

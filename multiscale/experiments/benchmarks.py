@@ -24,7 +24,7 @@ Stages (time of one call; size; rate = size / time):
 
 The public package functions are called, so the benchmark measures whatever
 implementation is installed. Numba JIT is warmed up on a small problem first; each time
-is the best of ``repeat`` calls (fewer at the largest sizes, stated per row). Every row
+is the best of at least 3 calls (more for calls under 0.5 s; the count is in each row). Every row
 carries os.getloadavg() at the time: the 2-core machine is shared, timings are
 pessimistic. The exponent p of time ~ size^p is a least-squares fit on log-log over the
 ladder (and, beside it, over the upper half of the ladder, where fixed overheads matter
@@ -195,7 +195,7 @@ def bench_agents(stages, radii, log=print):
     for radius in radii:
         d = ab.default_min_distance(radius)
         big = expected_agents(radius) > 5e5
-        rep = 1 if big else 3
+        rep = 3         # the same at every size: a single shot at the large end would bias p up
 
         def row(stage, size, s, repeat, **extra):
             r = {"agent_radius_mm": radius, "agents": int(size), "time_s": s,
@@ -276,11 +276,16 @@ def fe_row(r, load):
     keep = ("mesh", "dofs", "linear_solver", "newton_iterations", "cutbacks", "krylov_iterations",
             "factorizations", "assembly_s_per_iteration", "solve_reusing_s_per_iteration",
             "krylov_its_per_reusing_solve", "factorization_s", "pressurisation_solve_s",
-            "process_wall_s", "cpu_s_per_rank", "peak_rss_gib_per_rank", "inner_radius_mm",
-            "petsc_options")
+            "process_wall_s", "run_wall_s", "cpu_s_per_rank", "peak_rss_gib_per_rank",
+            "inner_radius_mm", "petsc_options")
     out = {k: r.get(k) for k in keep}
     out.update(time_s=r["s_per_newton_iteration"], rate_per_s=r["dofs"] / r["s_per_newton_iteration"],
                loadavg=[r["load_average"][0], *load[1:]], loadavg_after=r["load_average"][1])
+    # the case is one single-threaded process: CPU time / wall time of the run is the share
+    # of a core it got; time_s x that share estimates the time on an idle core (an estimate:
+    # it assumes the contention was uniform over the run)
+    frac = min(1.0, r["cpu_s_per_rank"][0] / r["run_wall_s"]) if r.get("run_wall_s") else None
+    out.update(cpu_fraction=frac, time_s_load_corrected=frac and out["time_s"] * frac)
     return out
 
 
@@ -335,7 +340,13 @@ def markdown(res, study=None):
          "The machine is shared with other engineers' jobs: timings are pessimistic; every row "
          "of benchmarks.json carries its load average.", "",
          "Exponent p: least squares of log time on log size over the whole ladder (upper half "
-         "beside it). Target: p <= 1.15 for agent stages, <= 1.3 for the FE Newton iteration.", "",
+         "beside it). Target: p <= 1.15 for agent stages, <= 1.3 for the FE Newton iteration. "
+         "FE 'load-corrected': each single-threaded FE case's time x its CPU time / wall time "
+         "(an estimate of the idle-core time, assuming uniform contention). At the small end "
+         "of the agent ladder a Numba parallel region (forces, FIRE, apply W) takes a few ms "
+         "whenever the other core is busy (thread wake-up) against 0.1-1 ms otherwise; those "
+         "points flatten the fit, so an exponent below 1 is not a claim of sub-linear cost "
+         "(the upper-half value and the rate at the largest size are the better guides).", "",
          "| stage | size | range | points | exponent p | p (upper half) | target | met? | time at largest |",
          "|---|---|---|---|---|---|---|---|---|"]
     for s in res["summary"]:
@@ -354,10 +365,13 @@ def markdown(res, study=None):
               f"From `{study.get('command', '')}` ({study.get('file', '')}). Each variant on the FE "
               "ladder, first load step of the ramp (13.332/5 kPa, one step, fixed ends, "
               "κ/μ = 1000); s/it = solve time / Newton iterations incl. the preconditioner "
-              "set-ups. Tunings are benchmark-only PETSc options; the solver code is unchanged.", "",
+              "set-ups. Tunings are benchmark-only PETSc options; the solver code is unchanged. "
+              "MUMPS reports the ordering it used (INFOG(7), in each row's petsc_options where "
+              "recorded): the automatic choice is PORD above ~9k dofs (AMF below), and a METIS "
+              "request (ICNTL(7)=5) also runs PORD, i.e. this MUMPS build has no METIS.", "",
               "| variant | solver.linear | PETSc options | dofs range | exponent p | p (upper half) "
-              "| s/it at 64k dofs | s/it at largest | <= 1.3? | notes |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "| p (load-corrected) | s/it at 64k dofs | s/it at largest | <= 1.3? | notes |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
         for name, v in study["variants"].items():
             rows, f = v["rows"], v["fit"]
             at64 = next((r["time_s"] for r in rows if r["dofs"] == 63936), None)
@@ -367,11 +381,13 @@ def markdown(res, study=None):
                         f"Krylov its at {rows[-1]['dofs']:,} dofs" + ("; " + note if note else ""))
             p = f.get("exponent") if f else None
             up = f.get("exponent_upper_half") if f else None
+            lc = (v.get("fit_load_corrected") or {}).get("exponent")
             opts = ", ".join(f"{k}={val}" for k, val in v["petsc"].items()) or "—"
             L.append(f"| {name} | {v['linear']} | {opts} | "
                      f"{(f['size_range'][0] if f and f['size_range'] else 0):,}–"
                      f"{(f['size_range'][1] if f and f['size_range'] else 0):,} | "
                      f"{'' if p is None else f'{p:.2f}'} | {'' if up is None else f'{up:.2f}'} | "
+                     f"{'' if lc is None else f'{lc:.2f}'} | "
                      f"{'' if at64 is None else f'{at64:.3f}'} | "
                      f"{(rows[-1]['time_s'] if rows else float('nan')):.3f} | "
                      f"{'' if p is None else ('yes' if p <= 1.3 else 'no')} | {note} |")
@@ -388,7 +404,7 @@ def plot(res, path, study=None):
     n = bool(agent) + bool(fe.get("rows"))
     if n == 0:
         return
-    fig, axes = plt.subplots(1, n, figsize=(6.5 * n, 4.8), squeeze=False)
+    fig, axes = plt.subplots(1, n, figsize=(6.5 * n + 2.5 * bool(fe.get("rows")), 4.8), squeeze=False)
     axes = list(axes[0])
     if agent:
         ax = axes.pop(0)
@@ -426,7 +442,7 @@ def plot(res, path, study=None):
         ax.set_ylabel("seconds")
         ax.set_title(f"FE Newton iteration, κ/μ = 1000 (target p <= {TARGET['fe']})", fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=6)
+        ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     g = res["git"]
     fig.suptitle(f"commit {(g['commit'] or '?')[:10]}{' dirty' if g['dirty'] else ''}, "
                  f"{res['machine']['nproc']} shared cores, load at start "
@@ -452,7 +468,10 @@ def parse_args(argv):
     ap.add_argument("--fe-timeout", type=float, default=400.0,
                     help="seconds per FE case of the solver study; larger sizes are skipped after")
     ap.add_argument("--study", default=None,
-                    help="a solver-study JSON (from --fe-solvers) to include in the .md/.png")
+                    help="solver-study JSON file(s) (from --fe-solvers), comma separated, to include "
+                         "in the .md/.png")
+    ap.add_argument("--report-only", action="store_true",
+                    help="measure nothing: rewrite the .md/.png from the JSON at --out (and --study)")
     a = ap.parse_args(argv)
     a.stages = [s.strip() for s in a.stages.split(",") if s.strip() and s.strip() != "none"]
     bad = [s for s in a.stages if s not in STAGES]
@@ -465,11 +484,42 @@ def parse_args(argv):
     return a
 
 
+def load_studies(paths, own=None):
+    """Merge the solver studies of several JSON files (later runs of a variant get a suffix)."""
+    merged = {"command": [], "file": [], "variants": {}}
+    items = ([(own, "this run")] if own else []) + \
+        [(json.loads(Path(f).read_text()).get("fe_solver_study"), f) for f in paths]
+    for k, (st, f) in enumerate(items):
+        if not st:
+            continue
+        merged["command"].append(st.get("command", ""))
+        merged["file"].append(str(f))
+        for name, v in st["variants"].items():
+            key, n = name, 1
+            while key in merged["variants"]:
+                n += 1
+                key = f"{name} (run {n})"
+            merged["variants"][key] = v
+    if not merged["variants"]:
+        return None
+    merged["command"] = "; ".join(merged["command"])
+    merged["file"] = ", ".join(merged["file"])
+    return merged
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     a = parse_args(argv)
     t0 = time.perf_counter()
     out = Path(a.out)
+    studies = [f for f in (a.study or "").split(",") if f and Path(f).exists()]
+    if a.report_only:
+        res = json.loads(out.read_text())
+        study = load_studies(studies, res.get("fe_solver_study"))
+        write_text(out.with_suffix(".md"), markdown(res, study))
+        plot(res, out.with_suffix(".png"), study)
+        print(f"rewrote {out.with_suffix('.md')}, {out.with_suffix('.png')}")
+        return 0
     res = {"benchmark": "multiscale.experiments.benchmarks",
            "command": "python -m multiscale.experiments.benchmarks " + " ".join(argv),
            "git": git_info(), "machine": machine_info(), "quick": a.quick,
@@ -498,7 +548,8 @@ def main(argv=None):
             bench_fe(sizes[:1], log=lambda *_: None)   # solve excludes form compilation anyway)
         rows, failures = bench_fe(sizes)
         parts = {k: fits(rows, "dofs", k) for k in ("assembly_s_per_iteration",
-                                                    "solve_reusing_s_per_iteration", "factorization_s")}
+                                                    "solve_reusing_s_per_iteration", "factorization_s",
+                                                    "time_s_load_corrected")}
         res["stages"]["fe_newton"] = {
             "size": "dofs", "measure": "full default pressurisation (5 load steps, fixed ends), "
             "solve time / Newton iterations, solver.linear auto", "rows": rows, "failures": failures,
@@ -514,13 +565,11 @@ def main(argv=None):
             rows, failures = bench_fe(vs, linear, petsc, first_step=True, timeout=a.fe_timeout,
                                       name=name)
             study["variants"][name] = {"linear": linear, "petsc": petsc, "max_dofs": cap,
+                                       "fit_load_corrected": fits(rows, "dofs", "time_s_load_corrected"),
                                        "rows": rows,
                                        "failures": failures, "fit": fits(rows, "dofs", "time_s")}
         res["fe_solver_study"] = study
-        study = dict(study, file=out.name)
-    elif a.study and Path(a.study).exists():
-        s = json.loads(Path(a.study).read_text())
-        study = dict(s["fe_solver_study"], file=a.study)
+    study = load_studies(studies, study)
     res["summary"] = summarise(res)
     res["peak_rss_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
     res["wall_s"] = time.perf_counter() - t0
