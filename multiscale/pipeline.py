@@ -143,9 +143,32 @@ def seed_agents(scene: dict, history) -> tuple[np.ndarray, dict]:
     if planes:
         from ab_models.symmetry import snap_to_planes
         points = snap_to_planes(points, planes, 0.5 * min_distance, PLANAR_DISTANCE * min_distance)
+    dropped = 0
+    if a["seeding"] != "per_cell":
+        points, dropped = drop_outside_mesh(points, nodes, cells, radius)
     info = {"min_distance_mm": float(min_distance), "seeding": a["seeding"],
-            "seed_wall_s": time.perf_counter() - t0, "seeded": int(len(points))}
+            "seed_wall_s": time.perf_counter() - t0, "seeded": int(len(points)),
+            "dropped_outside_mesh": dropped}
     return points, info
+
+
+def drop_outside_mesh(points: np.ndarray, nodes: np.ndarray, cells: np.ndarray, tolerance: float):
+    """Points (M,3) mm without those farther than ``tolerance`` mm from every FE cell (the
+    coupling's snap distance). Returns (points, number dropped).
+
+    The annulus is sampled and relaxed, the FE wall is faceted: on a coarse mesh the sliver
+    between the outer circle and the outer faces (sag R (1 - cos(pi / n_theta))) is wider
+    than one agent radius, and agents there would lie outside every cell. (The sliver inside
+    the faceted lumen, between the faces and the inner circle, stays empty.) On the shipped
+    meshes (64 cells around: sag 0.003 mm) none is dropped."""
+    import coupling
+    locator = coupling.CellLocator(nodes, cells)
+    cell, xi = locator.locate(points)
+    if not (cell < 0).any():
+        return points, 0
+    cell, _, _ = locator.snap(points, cell, xi, tolerance)
+    keep = cell >= 0
+    return points[keep], int((~keep).sum())
 
 
 def mirror_ghosts(points: np.ndarray, scene: dict, depth: float, x_range, planes=()) -> np.ndarray:
@@ -294,6 +317,9 @@ def _agent_stage(scene: dict, stage: Path, fe_summary: dict, items: set, progres
     planes = symmetry_planes(scene, x_range)
     if a["equilibrate_seeded"]:
         points, pre = relax_seeded(points, a["radius_mm"], scene, x_range, c["max_iterations"], progress)
+        points, dropped = drop_outside_mesh(points, history.nodes, history.cells, a["radius_mm"])
+        seed_info["dropped_outside_mesh"] += dropped
+        radii = np.full(len(points), a["radius_mm"])
     # Bonds on the relaxed tissue: with rest_length "initial" the reference state carries no
     # bond pre-tension; with "contact" every bond longer than R_i + R_j pulls from the start,
     # and the tissue is equilibrated once more with its surface layer held in place.
