@@ -69,3 +69,16 @@ def test_pure_shear_block_follows_the_prescribed_kinematics():
     assert np.ptp(y) == pytest.approx(np.ptp(y0) / 1.1, rel=0.02)
     assert res["area_mm2"][1] == pytest.approx(res["area_mm2"][0] / 1.1, rel=1e-12)
     assert res["stress_mpa"][1] > 0
+
+
+def test_bonds_resisting_compression_calibrate_linearly():
+    """With bond_compression "odd" the block's reaction is still linear in c_k (one NNLS
+    solve per fit), and the stress-free block (rest length "initial") starts unloaded."""
+    block = cal.make_block(size=(0.3, 0.16, 0.16), radius=0.015, cutoff=1.5, seed=2, rest_length="initial")
+    field = ForceField([0.2, 0, 0, 0, 0, 50.0], rest_length="tissue", bond_compression="odd")
+    res = cal.run_uniaxial(block, field, [1.0, 1.1], tol=1e-4, basis=True, mode="plane_strain")
+    assert all(res["converged"])
+    s = np.array(res["stress_mpa"])
+    assert abs(s[0]) < 1e-3 * s[1] and s[1] > 0
+    f = np.array(res["force_n"])
+    assert np.allclose(res["H"] + res["G"] @ field.coefficients[0], f, rtol=1e-9, atol=1e-12)
