@@ -48,19 +48,39 @@ def fe_size(scene: dict) -> dict:
     return {"cells": cells, "nodes": nodes, "dofs": 3 * nodes}
 
 
+def expected_images(scene: dict, agents: int) -> int:
+    """Mirror-image agents (``ab_models.symmetry``) the scene adds: the agents within the
+    image depth of each symmetry plane (the quarter's y = 0 and z = 0, mirrored ends)."""
+    import math
+
+    from ab_models.symmetry import image_depth
+
+    from .pipeline import wall_volume
+    g, a = scene["geometry"], scene["agents"]
+    depth = image_depth(a["radius_mm"], a["bond_cutoff"])
+    area = 0.0
+    if g["sector"] == "quarter":
+        area += 2 * (g["outer_radius_mm"] - g["inner_radius_mm"]) * g["length_mm"]
+    if scene["coupling"].get("mirror_ends"):
+        ring = math.pi * (g["outer_radius_mm"] ** 2 - g["inner_radius_mm"] ** 2)
+        area += 2 * (ring / 4 if g["sector"] == "quarter" else ring)
+    return int(round(agents / wall_volume(scene) * area * depth))
+
+
 def estimate(scene: dict) -> dict:
     r = _rates()
     fe = fe_size(scene)
     agents = expected_agents(scene)
+    images = expected_images(scene, agents)
     bonds = int(agents * r["bonds_per_agent"])
     items = scene["output"]["items"]
     steps = scene["loading"]["load_steps"]
     fe_s = None
     if fe["dofs"]:
         fe_s = fe["dofs"] * r["fe_seconds_per_newton_per_dof"] * r["newton_iterations_per_step"] * steps
-    ab_s = agents * r["ab_seconds_per_agent"]
-    mem = r.get("base_bytes", 0.0) + agents * r["bytes_per_agent"]
-    return {"fe": fe, "agents": agents, "bonds": bonds, "load_steps": steps,
+    ab_s = (agents + images) * r["ab_seconds_per_agent"]
+    mem = r.get("base_bytes", 0.0) + (agents + images) * r["bytes_per_agent"]
+    return {"fe": fe, "agents": agents, "images": images, "bonds": bonds, "load_steps": steps,
             "outputs": items, "fe_seconds": fe_s, "ab_seconds": ab_s,
             "memory_gib": mem / 2**30, "rates_from": r["source"]}
 
@@ -75,7 +95,8 @@ def describe(scene: dict) -> str:
              f"{e['load_steps']} load steps to {scene['loading']['pressure_kpa']} kPa, ends "
              f"{scene['loading']['ends']}",
              f"  agents     ~{e['agents']:,} of radius {scene['agents']['radius_mm']} mm, "
-             f"~{e['bonds']:,} bonds, seeding {scene['agents']['seeding']}",
+             f"~{e['bonds']:,} bonds, seeding {scene['agents']['seeding']}"
+             + (f", ~{e['images']:,} mirror images" if e["images"] else ""),
              f"  outputs    {', '.join(e['outputs'])}",
              f"  estimate   FE ~{e['fe_seconds'] or 0:.0f} s, agents ~{e['ab_seconds']:.0f} s, "
              f"peak memory ~{e['memory_gib']:.2f} GiB (rates: {e['rates_from']})"]
