@@ -193,3 +193,11 @@ def test_agents_on_planes_count_by_their_share():
     np.testing.assert_array_equal(w, 0.5 ** on)
     assert w.sum() == pytest.approx(len(pts) - 3 * 0.5 - 0.75)
     np.testing.assert_array_equal(agent_share(ab_models.make_tissue(pts, R, cutoff=CUT)), np.ones(len(pts)))
+
+
+def test_paper_quarter_is_paper_fixed_on_a_quarter():
+    q = load_scene("paper_quarter")
+    f = load_scene("paper_fixed")
+    assert q["geometry"]["sector"] == "quarter"
+    for section in ("mesh", "agents", "loading", "coupling", "material", "analysis"):
+        assert q[section] == f[section], section
