@@ -61,3 +61,26 @@ def test_history_file_layout(coarse_run):
         assert disp.shape == (len(load), len(nodes), 3)
         assert np.all(disp[0] == 0)
         assert f["/cells/stress"].shape == (len(cells), 3, 3)
+
+
+def test_agents_outside_a_coarse_faceted_wall_are_dropped():
+    """On a coarse tube the outer circle bulges past the faces (sag 0.044 mm at 16 cells
+    around): points there beyond the snap distance are dropped, points inside or within it
+    kept (and the sliver is where the dropped ones are)."""
+    from fe_models.mesh import tube_arrays
+    from multiscale.pipeline import drop_outside_mesh
+    nodes, cells = tube_arrays(1.0, 1.26, 2.32, 2, 16, 4)
+    rng = np.random.default_rng(0)
+    n = 4000
+    r = rng.uniform(1.3, 2.32, n)
+    t = rng.uniform(0, 2 * np.pi, n)
+    pts = np.column_stack([rng.uniform(0.0, 1.0, n), r * np.cos(t), r * np.sin(t)])
+    kept, dropped = drop_outside_mesh(pts, nodes, cells, 0.01)
+    assert dropped > 0 and len(kept) + dropped == n
+    rk = np.hypot(kept[:, 1], kept[:, 2])
+    kept_rows = {tuple(k) for k in kept}
+    lost = np.array([p for p in pts if tuple(p) not in kept_rows])
+    assert np.hypot(lost[:, 1], lost[:, 2]).min() > 2.32 * np.cos(np.pi / 16)  # only the outer sliver
+    same, none = drop_outside_mesh(kept, nodes, cells, 0.01)
+    assert none == 0 and len(same) == len(kept)
+    assert rk.max() <= 2.32 + 1e-9
