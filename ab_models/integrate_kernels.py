@@ -8,86 +8,11 @@ from numba import njit, prange
 NCHUNK = 64
 
 
-@njit(cache=True, parallel=True)
-def force_stats(f, v, mobile):
-    """Returns (sum F.v, sum |F|^2, sum |v|^2, max_i |F_i|^2) over mobile axes."""
-    m = f.shape[0]
-    part = np.zeros((NCHUNK, 4))
-    size = (m + NCHUNK - 1) // NCHUNK
-    for c in prange(NCHUNK):
-        p = 0.0
-        ff = 0.0
-        vv = 0.0
-        mx = 0.0
-        for i in range(c * size, min(m, (c + 1) * size)):
-            fi = 0.0
-            for a in range(3):
-                if mobile[i, a]:
-                    fa = f[i, a]
-                    va = v[i, a]
-                    p += fa * va
-                    fi += fa * fa
-                    vv += va * va
-            ff += fi
-            if not fi <= mx:  # also propagates NaN
-                mx = fi
-        part[c, 0] = p
-        part[c, 1] = ff
-        part[c, 2] = vv
-        part[c, 3] = mx
-    out = np.zeros(4)
-    for c in range(NCHUNK):
-        out[0] += part[c, 0]
-        out[1] += part[c, 1]
-        out[2] += part[c, 2]
-        if not part[c, 3] <= out[3]:
-            out[3] = part[c, 3]
-    return out
-
-
-@njit(cache=True, parallel=True)
-def fire_velocity(v, f, mobile, dt):
-    """v += dt F on mobile axes (0 elsewhere); returns sum |v|^2 (chunked)."""
-    m = f.shape[0]
-    part = np.zeros(NCHUNK)
-    size = (m + NCHUNK - 1) // NCHUNK
-    for c in prange(NCHUNK):
-        s = 0.0
-        for i in range(c * size, min(m, (c + 1) * size)):
-            for a in range(3):
-                if mobile[i, a]:
-                    va = v[i, a] + dt * f[i, a]
-                    v[i, a] = va
-                    s += va * va
-                else:
-                    v[i, a] = 0.0
-        part[c] = s
-    tot = 0.0
-    for c in range(NCHUNK):
-        tot += part[c]
-    return tot
-
-
-@njit(cache=True, parallel=True)
-def fire_mix(v, f, mobile, alpha, ratio):
-    """v = (1 - alpha) v + alpha ratio F on mobile axes; returns max_i |v_i|^2."""
-    m = f.shape[0]
-    part = np.zeros(NCHUNK)
-    size = (m + NCHUNK - 1) // NCHUNK
-    for c in prange(NCHUNK):
-        mx = 0.0
-        for i in range(c * size, min(m, (c + 1) * size)):
-            s = 0.0
-            for a in range(3):
-                if mobile[i, a]:
-                    va = (1.0 - alpha) * v[i, a] + alpha * ratio * f[i, a]
-                    v[i, a] = va
-                    s += va * va
-            if not s <= mx:
-                mx = s
-        part[c] = mx
+@njit(cache=True, inline="always")
+def chunk_max(part):
+    """Largest of the per-chunk maxima, in chunk order (NaN propagates)."""
     mx = 0.0
-    for c in range(NCHUNK):
+    for c in range(part.shape[0]):
         if not part[c] <= mx:
             mx = part[c]
     return mx
@@ -101,15 +26,6 @@ def axpy_masked(x, y, mobile, a):
         for k in range(3):
             if mobile[i, k]:
                 x[i, k] += a * y[i, k]
-
-
-@njit(cache=True, parallel=True)
-def scale_masked(v, mobile, a):
-    """v *= a on mobile axes (0 elsewhere)."""
-    m = v.shape[0]
-    for i in prange(m):
-        for k in range(3):
-            v[i, k] = a * v[i, k] if mobile[i, k] else 0.0
 
 
 @njit(cache=True, parallel=True)
@@ -137,11 +53,7 @@ def max_displacement2(x, x0):
             if not s <= mx:
                 mx = s
         part[c] = mx
-    mx = 0.0
-    for c in range(NCHUNK):
-        if not part[c] <= mx:
-            mx = part[c]
-    return mx
+    return chunk_max(part)
 
 
 @njit(cache=True, parallel=True)
@@ -172,11 +84,7 @@ def fire_update(x, v, f, mobile, dt, alpha, ratio, reset):
             if not s <= mx:
                 mx = s
         part[c] = mx
-    mx = 0.0
-    for c in range(NCHUNK):
-        if not part[c] <= mx:
-            mx = part[c]
-    return mx
+    return chunk_max(part)
 
 
 @njit(cache=True, parallel=True)
@@ -216,11 +124,7 @@ def pair_gradient_bound(x, inc, ptr, nbr):
                     if not g <= mx:
                         mx = g
         part[c] = mx
-    mx = 0.0
-    for c in range(NCHUNK):
-        if not part[c] <= mx:
-            mx = part[c]
-    return math.sqrt(mx)
+    return math.sqrt(chunk_max(part))
 
 
 @njit(cache=True, parallel=True)
