@@ -197,6 +197,86 @@ def _hertz_over_d(d, s, reff, b):
     return 8.0 * a * a * a * b * (16.0 * a * a - C36PI * a * reff + C27PI2 * reff * reff) / (3.0 * reff * q * q * d)
 
 
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def _repulsion_row(e_lo, e_hi, xi, yi, zi, ri, pos, rad, nbr, uniform, s0, reff0, b, fx, fy, fz):
+    """Hertz repulsion of agent i's non-bonded entries e_lo..e_hi-1 added to (fx, fy, fz)."""
+    for e in range(e_lo, e_hi):
+        j = nbr[e]
+        dx = pos[j, 0] - xi
+        dy = pos[j, 1] - yi
+        dz = pos[j, 2] - zi
+        d2 = dx * dx + dy * dy + dz * dz
+        if uniform:
+            s = s0
+            reff = reff0
+        else:
+            rj = rad[j]
+            s = ri + rj
+            reff = ri * rj / s
+        if d2 < s * s:
+            w = -_hertz_over_d(math.sqrt(d2), s, reff, b)
+            fx += w * dx
+            fy += w * dy
+            fz += w * dz
+    return fx, fy, fz
+
+
+@njit(cache=True, inline="always")
+def _agent_stats(i, fx, fy, fz, xi, yi, zi, v, mobile, x0, p_fv, p_ff, p_vv, p_fm, p_dx, p_vm):
+    """Agent i's share of the integrators' sums: (sum F.v, sum |F|^2, sum |v|^2, max |F_i|^2,
+    max |x_i - x0_i|^2, max |v_i|^2) over mobile axes, updated from the running values
+    (the maxima propagate NaN)."""
+    fi = 0.0
+    if mobile[i, 0]:
+        p_fv += fx * v[i, 0]
+        p_vv += v[i, 0] * v[i, 0]
+        fi += fx * fx
+    if mobile[i, 1]:
+        p_fv += fy * v[i, 1]
+        p_vv += v[i, 1] * v[i, 1]
+        fi += fy * fy
+    if mobile[i, 2]:
+        p_fv += fz * v[i, 2]
+        p_vv += v[i, 2] * v[i, 2]
+        fi += fz * fz
+    p_ff += fi
+    if not fi <= p_fm:
+        p_fm = fi
+    vi = 0.0
+    for a in range(3):
+        if mobile[i, a]:
+            vi += v[i, a] * v[i, a]
+    if not vi <= p_vm:
+        p_vm = vi
+    ux = xi - x0[i, 0]
+    uy = yi - x0[i, 1]
+    uz = zi - x0[i, 2]
+    u2 = ux * ux + uy * uy + uz * uz
+    if not u2 <= p_dx:
+        p_dx = u2
+    return p_fv, p_ff, p_vv, p_fm, p_dx, p_vm
+
+
+@njit(cache=True, inline="always")
+def _chunk_stats(lo, hi, pos, v, mobile, x0, out, part, c):
+    """The sums of _agent_stats over agents lo..hi-1 (forces read back from ``out``) into part[c]."""
+    p_fv = 0.0
+    p_ff = 0.0
+    p_vv = 0.0
+    p_fm = 0.0
+    p_dx = 0.0
+    p_vm = 0.0
+    for i in range(lo, hi):
+        p_fv, p_ff, p_vv, p_fm, p_dx, p_vm = _agent_stats(i, out[i, 0], out[i, 1], out[i, 2], pos[i, 0], pos[i, 1],
+                                                         pos[i, 2], v, mobile, x0, p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
+    part[c, 0] = p_fv
+    part[c, 1] = p_ff
+    part[c, 2] = p_vv
+    part[c, 3] = p_fm
+    part[c, 4] = p_dx
+    part[c, 5] = p_vm
+
+
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
 def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, compress, uniform,
               stats, v, mobile, x0, out, part):
@@ -258,56 +338,14 @@ def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_res
                 fx += w * dx
                 fy += w * dy
                 fz += w * dz
-            for e in range(e0 + bptr[i + 1] - bptr[i], ptr[i + 1]):
-                j = nbr[e]
-                dx = pos[j, 0] - xi
-                dy = pos[j, 1] - yi
-                dz = pos[j, 2] - zi
-                d2 = dx * dx + dy * dy + dz * dz
-                if uniform:
-                    s = s0
-                    reff = reff0
-                else:
-                    rj = rad[j]
-                    s = ri + rj
-                    reff = ri * rj / s
-                if d2 < s * s:
-                    w = -_hertz_over_d(math.sqrt(d2), s, reff, b)
-                    fx += w * dx
-                    fy += w * dy
-                    fz += w * dz
+            fx, fy, fz = _repulsion_row(e0 + nb, ptr[i + 1], xi, yi, zi, ri, pos, rad, nbr, uniform, s0, reff0, b,
+                                        fx, fy, fz)
             out[i, 0] = fx
             out[i, 1] = fy
             out[i, 2] = fz
             if stats:
-                fi = 0.0
-                if mobile[i, 0]:
-                    p_fv += fx * v[i, 0]
-                    p_vv += v[i, 0] * v[i, 0]
-                    fi += fx * fx
-                if mobile[i, 1]:
-                    p_fv += fy * v[i, 1]
-                    p_vv += v[i, 1] * v[i, 1]
-                    fi += fy * fy
-                if mobile[i, 2]:
-                    p_fv += fz * v[i, 2]
-                    p_vv += v[i, 2] * v[i, 2]
-                    fi += fz * fz
-                p_ff += fi
-                if not fi <= p_fm:  # also propagates NaN
-                    p_fm = fi
-                vi = 0.0
-                for a in range(3):
-                    if mobile[i, a]:
-                        vi += v[i, a] * v[i, a]
-                if not vi <= p_vm:
-                    p_vm = vi
-                ux = xi - x0[i, 0]
-                uy = yi - x0[i, 1]
-                uz = zi - x0[i, 2]
-                u2 = ux * ux + uy * uy + uz * uz
-                if not u2 <= p_dx:
-                    p_dx = u2
+                p_fv, p_ff, p_vv, p_fm, p_dx, p_vm = _agent_stats(i, fx, fy, fz, xi, yi, zi, v, mobile, x0,
+                                                                 p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
         if stats:
             part[c, 0] = p_fv
             part[c, 1] = p_ff
@@ -374,56 +412,14 @@ def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contac
                 fx += w * dx
                 fy += w * dy
                 fz += w * dz
-            for e in range(e0 + bptr[i + 1] - bptr[i], ptr[i + 1]):
-                j = nbr[e]
-                dx = pos[j, 0] - xi
-                dy = pos[j, 1] - yi
-                dz = pos[j, 2] - zi
-                d2 = dx * dx + dy * dy + dz * dz
-                if uniform:
-                    s = s0
-                    reff = reff0
-                else:
-                    rj = rad[j]
-                    s = ri + rj
-                    reff = ri * rj / s
-                if d2 < s * s:
-                    w = -_hertz_over_d(math.sqrt(d2), s, reff, b)
-                    fx += w * dx
-                    fy += w * dy
-                    fz += w * dz
+            fx, fy, fz = _repulsion_row(e0 + nb, ptr[i + 1], xi, yi, zi, ri, pos, rad, nbr, uniform, s0, reff0, b,
+                                        fx, fy, fz)
             out[i, 0] = fx
             out[i, 1] = fy
             out[i, 2] = fz
             if stats:
-                fi = 0.0
-                if mobile[i, 0]:
-                    p_fv += fx * v[i, 0]
-                    p_vv += v[i, 0] * v[i, 0]
-                    fi += fx * fx
-                if mobile[i, 1]:
-                    p_fv += fy * v[i, 1]
-                    p_vv += v[i, 1] * v[i, 1]
-                    fi += fy * fy
-                if mobile[i, 2]:
-                    p_fv += fz * v[i, 2]
-                    p_vv += v[i, 2] * v[i, 2]
-                    fi += fz * fz
-                p_ff += fi
-                if not fi <= p_fm:  # also propagates NaN
-                    p_fm = fi
-                vi = 0.0
-                for a in range(3):
-                    if mobile[i, a]:
-                        vi += v[i, a] * v[i, a]
-                if not vi <= p_vm:
-                    p_vm = vi
-                ux = xi - x0[i, 0]
-                uy = yi - x0[i, 1]
-                uz = zi - x0[i, 2]
-                u2 = ux * ux + uy * uy + uz * uz
-                if not u2 <= p_dx:
-                    p_dx = u2
+                p_fv, p_ff, p_vv, p_fm, p_dx, p_vm = _agent_stats(i, fx, fy, fz, xi, yi, zi, v, mobile, x0,
+                                                                 p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
         if stats:
             part[c, 0] = p_fv
             part[c, 1] = p_ff
@@ -592,50 +588,4 @@ def forces_half_fast(pos, rad, hptr, hmid, hnbr, coef, b, stats, v, mobile, x0, 
             _chunk_stats(lo, hi, pos, v, mobile, x0, out, part, c)
 
 
-@njit(cache=True, inline="always")
-def _chunk_stats(lo, hi, pos, v, mobile, x0, out, part, c):
-    p_fv = 0.0
-    p_ff = 0.0
-    p_vv = 0.0
-    p_fm = 0.0
-    p_dx = 0.0
-    p_vm = 0.0
-    for i in range(lo, hi):
-        fx = out[i, 0]
-        fy = out[i, 1]
-        fz = out[i, 2]
-        fi = 0.0
-        if mobile[i, 0]:
-            p_fv += fx * v[i, 0]
-            p_vv += v[i, 0] * v[i, 0]
-            fi += fx * fx
-        if mobile[i, 1]:
-            p_fv += fy * v[i, 1]
-            p_vv += v[i, 1] * v[i, 1]
-            fi += fy * fy
-        if mobile[i, 2]:
-            p_fv += fz * v[i, 2]
-            p_vv += v[i, 2] * v[i, 2]
-            fi += fz * fz
-        p_ff += fi
-        if not fi <= p_fm:  # also propagates NaN
-            p_fm = fi
-        vi = 0.0
-        for a in range(3):
-            if mobile[i, a]:
-                vi += v[i, a] * v[i, a]
-        if not vi <= p_vm:
-            p_vm = vi
-        ux = pos[i, 0] - x0[i, 0]
-        uy = pos[i, 1] - x0[i, 1]
-        uz = pos[i, 2] - x0[i, 2]
-        u2 = ux * ux + uy * uy + uz * uz
-        if not u2 <= p_dx:
-            p_dx = u2
-    part[c, 0] = p_fv
-    part[c, 1] = p_ff
-    part[c, 2] = p_vv
-    part[c, 3] = p_fm
-    part[c, 4] = p_dx
-    part[c, 5] = p_vm
 
