@@ -5,7 +5,7 @@ import io
 
 import numpy as np
 
-from .atomic import atomic_path, write_text
+from .atomic import save_figure, write_text
 from .binning import COMPONENTS, BinGrid
 
 PAPER = {
@@ -80,6 +80,4 @@ def write_heatmaps(path, grid: BinGrid, fe_mean, ab_mean, title: str) -> None:
             ax.set_ylabel("r (mm)")
             fig.colorbar(im, ax=ax, label="MPa")
     fig.suptitle(title)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
+    save_figure(fig, path)

@@ -15,11 +15,12 @@ import json
 import os
 import platform
 import subprocess
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+from multiscale.atomic import save_figure, write_json
 
 PAPER_AGENTS = 1_767_269
 
@@ -119,10 +120,7 @@ def main(argv=None):
     }
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out_dir, suffix=".json.tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(result, f, indent=2)
-    os.replace(tmp, out_dir / "bench_coupling.json")
+    write_json(out_dir / "bench_coupling.json", result)
 
     import matplotlib
     matplotlib.use("Agg")
@@ -144,10 +142,7 @@ def main(argv=None):
     ax[1].legend(fontsize=8)
     fig.suptitle(f"coupling on the paper tube mesh ({cells.shape[0]} hexes), {numba.get_num_threads()} threads")
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(dir=out_dir, suffix=".png.tmp")
-    os.close(fd)
-    fig.savefig(tmp, dpi=110, format="png")
-    os.replace(tmp, out_dir / "bench_coupling.png")
+    save_figure(fig, out_dir / "bench_coupling.png")
     print(json.dumps({"fit": fit, "budget": result["budget"]}))
 
 

@@ -28,6 +28,8 @@ import time
 
 import numpy as np
 
+from multiscale.atomic import save_figure, write_json, write_text
+
 SIZES = [(3, 24, 14), (4, 32, 18), (6, 48, 27), (8, 64, 36), (10, 80, 45), (13, 104, 58)]
 QUICK_SIZES = [(2, 16, 9), (3, 24, 14), (4, 32, 18)]
 DEFAULT = (8, 64, 36)
@@ -235,10 +237,8 @@ def main(argv=None):
               "wall_s": time.perf_counter() - t0,
               "command": "python -m multiscale.experiments.bench_fe"}
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / f".fe_bench.json.tmp-{os.getpid()}"
-    tmp.write_text(json.dumps(result, indent=1) + "\n")
-    os.replace(tmp, out / "fe_bench.json")
-    (out / "fe_bench.md").write_text(markdown(result))
+    write_json(out / "fe_bench.json", result)
+    write_text(out / "fe_bench.md", markdown(result))
     plot(result, out / "fe_bench.png")
     print(f"wrote {out}/fe_bench.{{json,md,png}} in {result['wall_s']:.0f} s")
     return 0
@@ -299,10 +299,7 @@ def plot(res, path):
     ax.legend(fontsize=7, loc="lower right")
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
-    tmp = path.with_name(f".tmp-{path.name}")
-    fig.savefig(tmp, dpi=120, format="png")
-    tmp.replace(path)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 if __name__ == "__main__":

@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from multiscale.atomic import atomic_path, write_json, write_text
+from multiscale.atomic import save_figure, write_json, write_text
 
 STAGES = ("seeding", "bonds", "forces", "fire", "locate", "interpolation", "fe_newton")
 AGENT_STAGES = STAGES[:6]
@@ -448,9 +448,7 @@ def plot(res, path, study=None):
                  f"{res['machine']['nproc']} shared cores, load at start "
                  f"{res['machine']['loadavg_at_start'][0]:.2f} (timings pessimistic)", fontsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 # ----------------------------------------------------------------------------- main

@@ -28,6 +28,8 @@ import time
 
 import numpy as np
 
+from multiscale.atomic import save_figure, write_json, write_text
+
 SIX_TERM = [0.01, 0.05, 0.3, 1.0, 3.0, 6.0]   # stiffening: W' grows to ~7.5 C10
 MESHES = [(2, 16, 9), (4, 32, 18), (8, 64, 36)]
 QUICK_MESHES = [(1, 8, 4), (2, 16, 9), (4, 32, 18)]
@@ -157,18 +159,12 @@ def main(argv=None):
               "wall_s": time.perf_counter() - t_start, "quick": args.quick}
     if comm.rank == 0:
         out.mkdir(parents=True, exist_ok=True)
-        write_atomic(out / "fe_verification.json", json.dumps(result, indent=1) + "\n")
-        write_atomic(out / "fe_verification.md", markdown(result))
+        write_json(out / "fe_verification.json", result)
+        write_text(out / "fe_verification.md", markdown(result))
         plot(result, out / "fe_verification.png")
         print(f"wrote {out}/fe_verification.{{json,md,png}} in {result['wall_s']:.0f} s")
     return 0
 
-
-def write_atomic(path, text):
-    import os
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def markdown(res):
@@ -234,10 +230,7 @@ def plot(res, path):
     axes[1].legend(fontsize=7)
     axes[1].grid(True, alpha=0.3)
     fig.tight_layout()
-    tmp = path.with_name(f".tmp-{path.name}")
-    fig.savefig(tmp, dpi=120, format="png")
-    tmp.replace(path)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 if __name__ == "__main__":

@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from multiscale.atomic import save_figure
+
 RESULTS = Path(__file__).resolve().parents[2] / "results"
 
 KNOBS = {
@@ -215,8 +217,7 @@ def plot(rows: list[dict], path: Path) -> None:
     axes[0].set_title("AB stress vs finest run of each knob"); axes[0].legend()
     axes[1].set_xlabel("wall time (s)"); axes[1].set_ylabel("FE inner-radius error (%)")
     axes[1].set_title("FE vs analytic tube"); axes[1].legend()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv=None) -> int:
