@@ -11,13 +11,16 @@ the x-reactions on the two grips, the cross-section A = Ly Lz (s_y / s_y0)(s_z /
 s = standard deviation of the y (z) coordinates of the agents between the grips.
 
 Fit: for a fixed configuration the grip reaction is linear in c_k, F = H + sum_k c_k G_k
-(H: repulsion alone, G_k: bond term k with c_k = 1), so c >= 0 follows from NNLS of
+(H: repulsion plus the volumetric term of ``ab_models.volumetric`` if its modulus K > 0,
+held fixed in the fit; G_k: bond term k with c_k = 1), so c >= 0 follows from NNLS of
 G c = sigma_target A - H over the stretches; the block is re-equilibrated with the new
 c and the fit repeated until the RMS error stops improving.
 
 The volume-consistent virial of the same block (V_i = A L / M, L = distance between the
 grips' mean x) is reported beside the boundary stress; by the virial theorem they agree
-up to the grips' thickness over L.
+up to the grips' thickness over L. The lateral stretch of the block (s_y / s_y0, and
+s_z / s_z0 when the z faces are free) gives its effective Poisson's ratio
+-ln(lateral stretch) / ln(lambda).
 """
 import argparse
 import json
@@ -109,6 +112,7 @@ class UniaxialBlock:
     sy0: float
     sz0: float
     seeded: np.ndarray = field(repr=False, default=None)
+    area_y0: float = 0.0  # seeded y-face area Lx Lz (mm^2; pure shear's lateral reaction)
 
 
 def make_block(size=(0.5, 0.3, 0.3), radius=0.015, min_distance=None, cutoff=1.5, seed=0, grip=2.0,
@@ -132,7 +136,7 @@ def make_block(size=(0.5, 0.3, 0.3), radius=0.015, min_distance=None, cutoff=1.5
         raise ABInputError("calibration: block too small for grips; make it longer or the agents smaller")
     y, z = t.positions[middle, 1], t.positions[middle, 2]
     return UniaxialBlock(t, left, right, middle, float(size[1] * size[2]), float(y.std()), float(z.std()),
-                         t.positions.copy())
+                         t.positions.copy(), float(size[0] * size[2]))
 
 
 def _section(block, mode="uniaxial", stretch=1.0):
@@ -148,24 +152,40 @@ def _reaction(block, f):
     return 0.5 * (f[block.left, 0].sum() - f[block.right, 0].sum())
 
 
+def _lateral_reaction(faces, f):
+    """Mean tensile reaction (N) on the held y faces (bottom, top) from the forces f (M,3)."""
+    bottom, top = faces
+    return 0.5 * (f[bottom, 1].sum() - f[top, 1].sum())
+
+
 def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=False, mode="uniaxial"):
     """Stretch the block through ``stretches`` (first must be 1.0: free equilibration).
     Returns dict with per-stretch boundary stress (MPa), force (N), area (mm^2), virial
     stresses (sphere and volume-consistent, xx, MPa), and if ``basis`` the linear fit data
-    H (N) and G (S,6) N."""
+    H (MPa) and G (S,6) MPa: stress = H + G c at the equilibrated configurations.
+
+    Pure shear: the y faces are held at 1/lambda, so they carry a reaction; the stress is
+    the deviatoric sigma_xx - sigma_yy (the incompressible material's plane-strain stress,
+    whatever the pressure), with sigma_yy = lateral reaction / (Lx lambda Lz)."""
     t = block.tissue
     t.positions[...] = block.seeded
     t.invalidate()
     t.mobile[...] = True
-    out = {k: [] for k in ("stretch", "stress_mpa", "force_n", "area_mm2", "virial_sphere_xx_mpa",
-                           "virial_volume_xx_mpa", "virial_bound_mpa", "iterations", "converged")}
+    out = {k: [] for k in ("stretch", "stress_mpa", "sigma_xx_mpa", "sigma_yy_mpa", "force_n", "area_mm2",
+                           "virial_sphere_xx_mpa",
+                           "virial_volume_xx_mpa", "virial_bound_mpa", "lateral_stretch_y", "lateral_stretch_z",
+                           "iterations", "converged")}
     H, G = [], []
     xl = None
+    faces = None
     prev = 1.0
     unit = [ForceField(np.eye(6)[k], B=field.B, rest_length=field.rest_length,
                        bond_compression=field.bond_compression) for k in range(6)]
-    rep_only = ForceField(np.zeros(6), B=field.B, rest_length=field.rest_length,
-                          bond_compression=field.bond_compression)
+    hertz_only = ForceField(np.zeros(6), B=field.B, rest_length=field.rest_length,
+                            bond_compression=field.bond_compression)
+    fixed_part = ForceField(np.zeros(6), B=field.B, rest_length=field.rest_length,
+                            bond_compression=field.bond_compression, volume_modulus=field.volume_modulus,
+                            agent_volume=field.agent_volume)
     for j, lam in enumerate(stretches):
         if j == 0:
             if abs(lam - 1.0) > 1e-12:
@@ -183,7 +203,8 @@ def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=
                 # trajectories impose on the wall (lambda_theta = lambda, lambda_r = 1/lambda)
                 y = t.positions[:, 1]
                 yc = float(y.mean())
-                t.mobile[(y < y.min() + g) | (y > y.max() - g), 1] = False
+                faces = (y < y.min() + g, y > y.max() - g)
+                t.mobile[faces[0] | faces[1], 1] = False
         else:
             t.positions[:, 0] = xl + (lam / prev) * (t.positions[:, 0] - xl)
             if mode == "pure_shear":
@@ -193,21 +214,29 @@ def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=
         f = tissue_forces(t, field)
         force = _reaction(block, f)
         area = _section(block, mode, lam)
+        area_y = block.area_y0 * lam
+        syy = _lateral_reaction(faces, f) / area_y if mode == "pure_shear" else 0.0
         length = t.positions[block.right, 0].mean() - t.positions[block.left, 0].mean()
         s_sph = tissue_virial_stress(t, field)[:, 0, 0].mean()
         s_vol = tissue_virial_stress(t, field, volume=area * length / t.n_agents)[:, 0, 0].mean()
         x = t.positions[:, 0]
         grip_spread = max(np.ptp(x[block.left]), np.ptp(x[block.right]))
         absreact = 0.5 * (np.abs(f[block.left, 0]).sum() + np.abs(f[block.right, 0]).sum())
-        for k, v in (("stretch", lam), ("stress_mpa", force / area), ("force_n", force), ("area_mm2", area),
+        pm = t.positions[block.middle]
+        for k, v in (("stretch", lam), ("stress_mpa", force / area - syy), ("sigma_xx_mpa", force / area),
+                     ("sigma_yy_mpa", syy), ("force_n", force), ("area_mm2", area),
                      ("virial_sphere_xx_mpa", s_sph), ("virial_volume_xx_mpa", s_vol),
                      ("virial_bound_mpa", grip_spread * absreact / (area * length)),
+                     ("lateral_stretch_y", pm[:, 1].std() / block.sy0), ("lateral_stretch_z", pm[:, 2].std() / block.sz0),
                      ("iterations", rep.iterations), ("converged", rep.converged)):
             out[k].append(float(v) if not isinstance(v, bool) else v)
         if basis:
-            h = _reaction(block, tissue_forces(t, rep_only))
-            H.append(h)
-            G.append([_reaction(block, tissue_forces(t, u)) - h for u in unit])
+            def stress(ff):  # the test's stress (MPa) from forces ff
+                s = _reaction(block, ff) / area
+                return s - _lateral_reaction(faces, ff) / area_y if mode == "pure_shear" else s
+            h0 = stress(tissue_forces(t, hertz_only))
+            H.append(stress(tissue_forces(t, fixed_part)) if field.volumetric else h0)
+            G.append([stress(tissue_forces(t, u)) - h0 for u in unit])
     if basis:
         out["H"] = np.array(H)
         out["G"] = np.array(G)
@@ -216,12 +245,14 @@ def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=
 
 def calibrate(target_stretch, target_stress, size=(0.5, 0.3, 0.3), radius=0.015, min_distance=None,
               cutoff=1.5, seed=0, B=0.2, rest_length="contact", initial=(0.05, 0, 0, 0, 0, 180.0),
-              stretches=None, max_fits=6, tol=1e-3, log=None, mode="uniaxial", bond_compression="none"):
+              stretches=None, max_fits=6, tol=1e-3, log=None, mode="uniaxial", bond_compression="none",
+              volume_modulus=0.0):
     """Fit bond coefficients c_1..c_6 >= 0 (MPa) so that the block's uniaxial curve matches
     the target (arrays of stretch and Cauchy stress, MPa, interpolated linearly). The
     bond force is linear in c_k for either ``bond_compression`` mode ("none" or "odd", see
-    ForceField), so each fit is one non-negative least-squares solve. Returns a result
-    dict (coefficients, curves, RMS error, history)."""
+    ForceField), so each fit is one non-negative least-squares solve. ``volume_modulus``
+    (MPa): the volumetric term's K, held fixed (its agent volume is the block's volume per
+    agent). Returns a result dict (coefficients, curves, RMS error, history)."""
     lam_t = np.asarray(target_stretch, float)
     sig_t = np.asarray(target_stress, float)
     if stretches is None:
@@ -234,12 +265,14 @@ def calibrate(target_stretch, target_stress, size=(0.5, 0.3, 0.3), radius=0.015,
     if not smax > 0:
         raise ABInputError("calibration: the target stress is zero everywhere")
     block = make_block(size, radius, min_distance, cutoff, seed, rest_length=rest_length)
+    agent_volume = float(np.prod(size)) / block.tissue.n_agents
     c = np.asarray(initial, float)
     history = []
     best = None
     t0 = time.perf_counter()
     for it in range(max_fits):
-        field = ForceField(c, B=B, rest_length=rest_length, bond_compression=bond_compression)
+        field = ForceField(c, B=B, rest_length=rest_length, bond_compression=bond_compression,
+                           volume_modulus=volume_modulus, agent_volume=agent_volume)
         res = run_uniaxial(block, field, stretches, tol=tol, basis=True, mode=mode)
         stress = np.asarray(res["stress_mpa"])
         rms = float(np.sqrt(np.mean((stress - target) ** 2)))
@@ -250,24 +283,52 @@ def calibrate(target_stretch, target_stress, size=(0.5, 0.3, 0.3), radius=0.015,
             best = (rms, c.copy(), res)
         if it > 0 and (rms > 0.98 * history[-2]["rms_mpa"] or rms < 1e-3 * smax):
             break
-        area = np.asarray(res["area_mm2"])
-        rhs = target * area - res["H"]
+        rhs = target - res["H"]
         scale = np.abs(res["G"]).max(axis=0)
         scale[scale == 0] = 1.0
         sol, _ = nnls(res["G"] / scale, rhs)
         c = sol / scale
     rms, c, res = best
     return {"coefficients_mpa": c.tolist(), "B_mpa": B, "rest_length": rest_length, "mode": mode,
-            "bond_compression": bond_compression,
+            "bond_compression": bond_compression, "volume_modulus_mpa": float(volume_modulus),
+            "agent_volume_mm3": agent_volume, "poisson_ratio": _poisson_ratio(res, mode),
+            "volume_ratio": volume_ratio(res, mode).tolist(),
             "stretch": res["stretch"], "target_stress_mpa": target.tolist(), "block_stress_mpa": res["stress_mpa"],
+            "sigma_xx_mpa": res["sigma_xx_mpa"], "sigma_yy_mpa": res["sigma_yy_mpa"],
             "virial_volume_xx_mpa": res["virial_volume_xx_mpa"], "virial_sphere_xx_mpa": res["virial_sphere_xx_mpa"],
-            "virial_bound_mpa": res["virial_bound_mpa"], "area_mm2": res["area_mm2"], "force_n": res["force_n"],
+            "virial_bound_mpa": res["virial_bound_mpa"], "lateral_stretch_y": res["lateral_stretch_y"],
+            "lateral_stretch_z": res["lateral_stretch_z"], "area_mm2": res["area_mm2"], "force_n": res["force_n"],
             "converged": res["converged"], "rms_error_mpa": rms, "rms_pct_of_max": 100 * rms / smax,
             "target_max_mpa": smax, "history": history,
             "block": {"size_mm": list(map(float, size)), "radius_mm": radius, "agents": block.tissue.n_agents,
                       "bonds": block.tissue.n_bonds, "cutoff": cutoff, "seed": seed,
                       "min_distance_mm": default_min_distance(radius) if not min_distance else min_distance},
             "wall_s": time.perf_counter() - t0}
+
+
+def volume_ratio(res, mode):
+    """Block volume ratio J per stretch: lambda x lateral stretch(es) (plane strain:
+    lambda lambda_y; uniaxial: lambda lambda_y lambda_z; pure shear: 1 by construction)."""
+    lam = np.asarray(res["stretch"])
+    if mode == "pure_shear":
+        return np.ones_like(lam)
+    j = lam * np.asarray(res["lateral_stretch_y"])
+    return j * np.asarray(res["lateral_stretch_z"]) if mode == "uniaxial" else j
+
+
+def _poisson_ratio(res, mode):
+    """Small-strain Poisson's ratio at the first stretch above 1: r = -ln(lateral
+    stretch)/ln(lambda) (y faces; the y and z mean in uniaxial mode) is nu in uniaxial
+    tension and nu / (1 - nu) in plane strain; NaN in pure shear."""
+    lam = np.asarray(res["stretch"])
+    k = int(np.argmax(lam > 1.0))
+    if mode == "pure_shear" or not lam[k] > 1.0:
+        return float("nan")
+    lat = res["lateral_stretch_y"][k]
+    if mode == "uniaxial":
+        lat = math.sqrt(lat * res["lateral_stretch_z"][k])
+    r = -math.log(lat) / math.log(lam[k])
+    return float(r if mode == "uniaxial" else r / (1.0 + r))
 
 
 def _git_head():
@@ -305,6 +366,9 @@ def main(argv=None):
     ap.add_argument("--bond-compression", default="none", choices=["none", "odd"],
                     help="none: bonds act in tension only (paper eq. 2); odd: they also push when "
                          "shorter than their rest length (odd extension of the polynomial)")
+    ap.add_argument("--volume-modulus", type=float, default=0.0,
+                    help="K (MPa) of the volumetric many-body term (ab_models.volumetric), held fixed in "
+                         "the fit; 0: the paper's pair model")
     ap.add_argument("--mode", default="uniaxial", choices=sorted(TARGETS),
                     help="virtual test: uniaxial (lateral faces free), plane_strain (z faces held, y "
                          "free) or pure_shear (z held, y carried to 1/lambda: the incompressible "
@@ -313,6 +377,9 @@ def main(argv=None):
     try:
         if args.radius <= 0 or args.cutoff <= 0 or args.steps < 2 or args.stretch_max <= 1.0:
             raise ABInputError("radius and cutoff must be > 0, steps >= 2, stretch-max > 1")
+        kv = args.volume_modulus
+        if not (math.isfinite(kv) and kv >= 0):
+            raise ABInputError(f"--volume-modulus must be >= 0 MPa, got {args.volume_modulus}")
         stretches = np.linspace(1.0, args.stretch_max, args.steps)
         if args.csv:
             lam_t, sig_t = read_curve_csv(args.csv)
@@ -332,12 +399,12 @@ def main(argv=None):
                 raise ABInputError("target C_i0 must be finite")
             lam_t = np.linspace(1.0, args.stretch_max, 61)
             sig_t = TARGETS[args.mode](cfe, lam_t)
-        res = calibrate(lam_t, sig_t, size=args.block, radius=args.radius, min_distance=args.min_distance or None,
-                        cutoff=args.cutoff, seed=args.seed, B=args.b,
-                        rest_length="contact" if args.rest_length == "contact" else "tissue",
-                        stretches=stretches, max_fits=args.max_fits, tol=args.tol,
-                        log=lambda s: print(s, file=sys.stderr), mode=args.mode,
-                        bond_compression=args.bond_compression)
+        kw = dict(size=args.block, radius=args.radius, min_distance=args.min_distance or None,
+                  cutoff=args.cutoff, seed=args.seed, B=args.b,
+                  rest_length="contact" if args.rest_length == "contact" else "tissue",
+                  stretches=stretches, max_fits=args.max_fits, tol=args.tol,
+                  log=lambda s: print(s, file=sys.stderr), mode=args.mode, bond_compression=args.bond_compression)
+        res = calibrate(lam_t, sig_t, volume_modulus=kv, **kw)
     except ABInputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -12,7 +12,7 @@ from dataclasses import dataclass, asdict
 import numpy as np
 
 from . import integrate_kernels as ik
-from . import kernels
+from . import kernels, volumetric
 from ._atomic import atomic_path
 from .errors import ABInputError, NumericalError
 from .forcefield import ForceField, characteristic_force, characteristic_stiffness
@@ -92,13 +92,30 @@ def neighbour_list(tissue):
 
 
 
+NO_VOLUMETRIC = np.zeros((1, 10))
+
+
+def volumetric_terms(tissue, field):
+    """(M,10) per-agent terms of the volumetric energy (``ab_models.volumetric.agent_terms``)
+    at the current positions, or a dummy (1,10) array if the field has none."""
+    if not field.volumetric:
+        return NO_VOLUMETRIC
+    q = tissue._vol_q
+    if q is None or q.shape[0] != tissue.n_agents:
+        q = tissue._vol_q = np.empty((tissue.n_agents, 10))
+    return volumetric.agent_terms(tissue.positions, tissue.reference, tissue.bond_ptr, tissue.bond_nbr,
+                                  field.volume_modulus, field.agent_volume, tissue.images, out=q)
+
+
 def _kernel_call(tissue, field, nl, out, stats, v, mobile):
     table = field.pair_table(nl.n_layers)
-    fast = nl.uniform and field.contact_rest and table.shape[0] == 1
+    fast = nl.uniform and table.shape[0] == 1
     kern = kernels.forces_nl_fast if fast else kernels.forces_nl
     part = np.zeros((kernels.NCHUNK, 6))
+    q = volumetric_terms(tissue, field)
     kern(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest, tissue.layer, table,
-         int(nl.n_layers), field.B, field.contact_rest, field.compress, nl.uniform, stats, v, mobile, nl.x0, out, part)
+         int(nl.n_layers), field.B, field.contact_rest, field.compress, field.volumetric, q, tissue.reference,
+         nl.uniform, stats, v, mobile, nl.x0, out, part)
     return part
 
 
@@ -139,7 +156,7 @@ def tissue_virial_stress(tissue, field, volume=None):
     out = np.empty((tissue.n_agents, 3, 3))
     kernels.virial_nl(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest,
                       tissue.layer, field.pair_table(nl.n_layers), int(nl.n_layers), field.B, field.contact_rest,
-                      field.compress, vol, out)
+                      field.compress, field.volumetric, volumetric_terms(tissue, field), vol, out)
     return out
 
 
@@ -165,7 +182,8 @@ def _fingerprint(tissue, field, method):
     h = hashlib.sha1()
     for a in (tissue.reference, tissue.mobile, tissue.radius, field.coefficients):
         h.update(np.ascontiguousarray(a).tobytes())
-    h.update(f"{field.B}|{field.rest_length}|{method}".encode())
+    h.update(f"{field.B}|{field.rest_length}|{field.bond_compression}|{field.volume_modulus}|{field.agent_volume}|"
+             f"{method}".encode())
     return h.hexdigest()
 
 

@@ -43,11 +43,18 @@ class ForceField:
       length exerts no force) or "odd" (it pushes with the odd extension of the polynomial,
       (R1 + R2)^2 sum_k c_k |s|^(k-1) s, so the stress-free network resists compression as
       the paper's pre-tensioned contact network does at small strain).
+    * ``volume_modulus``: K in MPa of the volumetric many-body term (``ab_models.volumetric``:
+      a bulk stiffness from each agent's mean bond strain, which the central bonds lack);
+      0 (default) leaves the paper's pair model unchanged.
+    * ``agent_volume``: V in mm^3, the tissue volume per agent that sets the term's energy
+      (K V / 2)(3 e_i)^2; required when volume_modulus > 0.
     """
     coefficients: np.ndarray
     B: float = 0.2
     rest_length: str = "contact"
     bond_compression: str = "none"
+    volume_modulus: float = 0.0
+    agent_volume: float | None = None
     _table_cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self):
@@ -62,6 +69,16 @@ class ForceField:
         if self.bond_compression not in COMPRESSION_MODES:
             raise ABInputError(f"ForceField: bond_compression must be one of {COMPRESSION_MODES}, "
                                f"got {self.bond_compression!r}")
+        k = self.volume_modulus
+        if not (isinstance(k, (int, float, np.floating)) and np.isfinite(k) and k >= 0):
+            raise ABInputError(f"ForceField: volume_modulus must be a number of MPa >= 0, got {k!r}")
+        self.volume_modulus = float(k)
+        if self.volume_modulus > 0:
+            v = self.agent_volume
+            if not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and v > 0):
+                raise ABInputError(f"ForceField: volume_modulus {k:g} MPa needs agent_volume, the tissue "
+                                   f"volume per agent in mm^3 (> 0), got {v!r}")
+            self.agent_volume = float(v)
 
     @property
     def n_layers(self):
@@ -71,6 +88,11 @@ class ForceField:
     def compress(self):
         """True if bonds also resist compression (bond_compression "odd")."""
         return self.bond_compression == "odd"
+
+    @property
+    def volumetric(self):
+        """True if the volumetric many-body term is on (volume_modulus > 0)."""
+        return self.volume_modulus > 0
 
     @property
     def contact_rest(self):
@@ -106,5 +128,15 @@ def characteristic_force(field, radius):
 
 
 def characteristic_stiffness(field, radius):
-    """A pair stiffness scale (N/mm): the characteristic force over the radius."""
-    return characteristic_force(field, radius) / float(np.min(radius))
+    """A pair stiffness scale (N/mm): the characteristic force over the radius, plus the
+    volumetric term's stiffness per neighbour: 3 K V / L^2 (one agent among fixed
+    neighbours, L = 2 R) spread over ``dynamics.COORDINATION`` = 12 neighbours. (The bound
+    of its stiffest collective mode, ~36 K V / L^2, made the default scene's free-end
+    equilibration take 531 instead of 404 FIRE iterations for the same result; what had
+    made FIRE oscillate were agents whose bonds barely span 3D, now excluded from the term,
+    ``volumetric.SPAN_MIN``.)"""
+    rmin = float(np.min(radius))
+    k = characteristic_force(field, radius) / rmin
+    if field.volumetric:
+        k += 3.0 * field.volume_modulus * field.agent_volume / (2.0 * rmin) ** 2 / 12.0
+    return k

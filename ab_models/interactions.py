@@ -2,7 +2,7 @@
 virial_pressure (thin wrappers that build a merged CSR list and call the Numba kernels)."""
 import numpy as np
 
-from . import kernels
+from . import kernels, volumetric
 from .bonds import check_positions, check_radii, overlapping_pairs
 from .errors import ABInputError
 from .forcefield import validate_coefficients
@@ -75,7 +75,24 @@ def _prepare(positions, radii, bonds, coefficients, B, rest_length):
     all_rest = np.concatenate([rest, np.zeros(len(ov))])
     all_rows = np.concatenate([rows, np.zeros(len(ov), np.int64)])
     ptr, nbr, (rest2, rows2) = pairs_to_csr(m, pairs, [all_rest, all_rows])
-    return p, r, ptr, nbr, np.ascontiguousarray(rest2), np.ascontiguousarray(rows2), np.ascontiguousarray(table)
+    return (p, r, ptr, nbr, np.ascontiguousarray(rest2), np.ascontiguousarray(rows2), np.ascontiguousarray(table),
+            bonds, rest)
+
+
+def _volumetric_terms(p, bonds, reference, volume_modulus, agent_volume):
+    """(flag, q (M,10), reference (M,3)) of the volumetric term (``ab_models.volumetric``)."""
+    from .forcefield import ForceField
+    f = ForceField(np.zeros(6), volume_modulus=volume_modulus, agent_volume=agent_volume)  # validates
+    if not f.volumetric:
+        return False, np.zeros((1, 10)), p
+    if reference is None:
+        raise ABInputError("volume_modulus > 0 needs reference_positions (M,3), the positions the "
+                           "local deformation gradients are measured from")
+    x0 = check_positions(reference)
+    if x0.shape != p.shape:
+        raise ABInputError(f"reference_positions: expected shape {p.shape}, got {x0.shape}")
+    bptr, bnbr, _ = pairs_to_csr(p.shape[0], bonds, [])
+    return True, volumetric.agent_terms(p, x0, bptr, bnbr, f.volume_modulus, f.agent_volume), x0
 
 
 def _compress_flag(bond_compression):
@@ -85,18 +102,22 @@ def _compress_flag(bond_compression):
     return bond_compression == "odd"
 
 
-def interaction_forces(positions, radii, bonds, coefficients, B=0.2, rest_length=None, bond_compression="none"):
+def interaction_forces(positions, radii, bonds, coefficients, B=0.2, rest_length=None, bond_compression="none",
+                       volume_modulus=0.0, agent_volume=None, reference_positions=None):
     """Force on every agent (M,3) in N: Hertz repulsion (eq. 1) between ALL overlapping
     pairs plus bond forces (eq. 2) of ``bonds`` (K,2).
 
     coefficients (6,) or per-bond (K,6) MPa (c_k >= 0); B MPa; rest_length None (R_i+R_j)
     or (K,) mm; bond_compression "none" (paper: tension only) or "odd" (bonds also push when
-    shorter than their rest length, see ForceField). Convention: scalar pair force > 0 is
+    shorter than their rest length, see ForceField); volume_modulus K MPa, agent_volume
+    V mm^3 and reference_positions (M,3) mm: the optional volumetric many-body term of
+    ``ab_models.volumetric`` over the bonds. Convention: scalar pair force > 0 is
     attraction."""
     compress = _compress_flag(bond_compression)
-    p, r, ptr, nbr, rest, rows, table = _prepare(positions, radii, bonds, coefficients, B, rest_length)
+    p, r, ptr, nbr, rest, rows, table, bonds, _ = _prepare(positions, radii, bonds, coefficients, B, rest_length)
+    vol, q, x0 = _volumetric_terms(p, bonds, reference_positions, volume_modulus, agent_volume)
     out = np.empty_like(p)
-    kernels.forces_csr(p, r, ptr, nbr, rest, rows, table, float(B), False, compress, out)
+    kernels.forces_csr(p, r, ptr, nbr, rest, rows, table, float(B), False, compress, vol, q, x0, out)
     return out
 
 
@@ -115,17 +136,19 @@ def _volume(volume, r):
 
 
 def virial_stress(positions, radii, bonds, coefficients, B=0.2, rest_length=None, volume=None,
-                  bond_compression="none"):
+                  bond_compression="none", volume_modulus=0.0, agent_volume=None, reference_positions=None):
     """Per-agent virial stress (M,3,3) in MPa, tension positive (design §3, paper eq. 4
     in tensor form): sigma_i = 1/V_i sum_j F_ij l_ij n_ij n_ij^T over bonds and all
     overlapping pairs, l_ij = R_i + (d_ij - R_i - R_j)/2. volume None: sphere volume
-    4/3 pi R_i^3 (paper); a scalar or (M,) mm^3: tissue volume per agent. bond_compression
-    as in interaction_forces."""
+    4/3 pi R_i^3 (paper); a scalar or (M,) mm^3: tissue volume per agent. bond_compression,
+    volume_modulus, agent_volume and reference_positions as in interaction_forces (the
+    term adds K V ln J_i / V_i on the diagonal)."""
     compress = _compress_flag(bond_compression)
-    p, r, ptr, nbr, rest, rows, table = _prepare(positions, radii, bonds, coefficients, B, rest_length)
+    p, r, ptr, nbr, rest, rows, table, bonds, _ = _prepare(positions, radii, bonds, coefficients, B, rest_length)
+    vflag, q, _ = _volumetric_terms(p, bonds, reference_positions, volume_modulus, agent_volume)
     vol = _volume(volume, r)
     out = np.empty((p.shape[0], 3, 3))
-    kernels.virial_csr(p, r, ptr, nbr, rest, rows, table, float(B), False, compress, vol, out)
+    kernels.virial_csr(p, r, ptr, nbr, rest, rows, table, float(B), False, compress, vflag, q, vol, out)
     return out
 
 

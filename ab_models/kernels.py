@@ -64,13 +64,15 @@ def pair_force(d, ri, rj, rest, row, coef, b, compress=False):
 
 
 @njit(cache=True, parallel=True, fastmath=True)
-def forces_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, compress, out):
+def forces_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, compress, vol, q, ref, out):
     """Total interaction force on every agent, written into ``out`` (M,3) in N.
 
     pos (M,3) mm, rad (M,) mm; CSR arrays as in the module docstring; ``contact_rest``:
     if True a bonded entry uses rest length r_i + r_j instead of ``rest``; ``compress``: bonds
-    also push when shorter than their rest length (see bond_force). A zero distance
-    gives NaN (callers check). Branch-free inner loop (eqs. 1 and 2 evaluated with
+    also push when shorter than their rest length (see bond_force); ``vol``: every bond
+    adds the volumetric force (Q_i + Q_j) D_ij (``ab_models.volumetric``: q (M,10), ref
+    (M,3) reference positions, mm).
+    A zero distance gives NaN (callers check). Branch-free inner loop (eqs. 1 and 2 evaluated with
     clamped overlap and strain, which give exactly zero outside their ranges)."""
     m = pos.shape[0]
     c27 = 27.0 * PI * PI
@@ -97,8 +99,8 @@ def forces_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, compre
             ov = max(s - d, 0.0)
             reff = ri * rj / s
             a = math.sqrt(reff * ov)
-            q = 4.0 * a - c3 * reff
-            fh = 8.0 * a * a * a * b * (16.0 * a * a - c36 * a * reff + c27 * reff * reff) / (3.0 * reff * q * q)
+            qh = 4.0 * a - c3 * reff
+            fh = 8.0 * a * a * a * b * (16.0 * a * a - c36 * a * reff + c27 * reff * reff) / (3.0 * reff * qh * qh)
             # bond (eq. 2) with strain clamped at 0; rest <= 0 marks a repulsion-only entry
             l0 = rest[e]
             bonded = l0 > 0.0
@@ -116,16 +118,24 @@ def forces_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, compre
             fx += f * dx
             fy += f * dy
             fz += f * dz
+            if vol and bonded:
+                ex = ref[j, 0] - ref[i, 0]
+                ey = ref[j, 1] - ref[i, 1]
+                ez = ref[j, 2] - ref[i, 2]
+                fx += (q[i, 0] + q[j, 0]) * ex + (q[i, 1] + q[j, 1]) * ey + (q[i, 2] + q[j, 2]) * ez
+                fy += (q[i, 3] + q[j, 3]) * ex + (q[i, 4] + q[j, 4]) * ey + (q[i, 5] + q[j, 5]) * ez
+                fz += (q[i, 6] + q[j, 6]) * ex + (q[i, 7] + q[j, 7]) * ey + (q[i, 8] + q[j, 8]) * ez
         out[i, 0] = fx
         out[i, 1] = fy
         out[i, 2] = fz
 
 
 @njit(cache=True, parallel=True)
-def virial_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, compress, volume, out):
+def virial_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, compress, vol, q, volume, out):
     """Per-agent virial stress (design §3, MPa, tension positive) into ``out`` (M,3,3):
     sigma_i = 1/V_i sum_j F_ij l_ij n_ij n_ij^T, l_ij = r_i + (d_ij - r_i - r_j)/2;
-    ``volume`` (M,) mm^3."""
+    ``volume`` (M,) mm^3; ``vol``: plus the volumetric term's hydrostatic stress
+    q[i, 9] / V_i (K V ln J_i / V_i, ``ab_models.volumetric``)."""
     m = pos.shape[0]
     for i in prange(m):
         xi = pos[i, 0]
@@ -159,6 +169,10 @@ def virial_csr(pos, rad, ptr, nbr, rest, coef_row, coef, b, contact_rest, compre
             sxy += w * dx * dy
             sxz += w * dx * dz
             syz += w * dy * dz
+        if vol:
+            sxx += q[i, 9]
+            syy += q[i, 9]
+            szz += q[i, 9]
         v = 1.0 / volume[i]
         out[i, 0, 0] = sxx * v
         out[i, 1, 1] = syy * v
@@ -278,11 +292,12 @@ def _chunk_stats(lo, hi, pos, v, mobile, x0, out, part, c):
 
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
-def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, compress, uniform,
-              stats, v, mobile, x0, out, part):
+def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, compress, vol, q, ref,
+              uniform, stats, v, mobile, x0, out, part):
     """Forces (N) into out (M,3). If ``stats``: part (NCHUNK,6) per chunk of agents gets
     (sum F.v, sum |F|^2, sum |v|^2, max |F_i|^2 over mobile axes, max |x_i - x0_i|^2,
-    max |v_i|^2 over mobile axes)."""
+    max |v_i|^2 over mobile axes). ``vol``: bonds add the volumetric force (Q_i + Q_j) D_ij
+    (``ab_models.volumetric``; q (M,10), ref (M,3) reference positions in mm)."""
     m = pos.shape[0]
     size = (m + NCHUNK - 1) // NCHUNK
     r0 = rad[0]
@@ -338,6 +353,13 @@ def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_res
                 fx += w * dx
                 fy += w * dy
                 fz += w * dz
+                if vol:
+                    ex = ref[j, 0] - ref[i, 0]
+                    ey = ref[j, 1] - ref[i, 1]
+                    ez = ref[j, 2] - ref[i, 2]
+                    fx += (q[i, 0] + q[j, 0]) * ex + (q[i, 1] + q[j, 1]) * ey + (q[i, 2] + q[j, 2]) * ez
+                    fy += (q[i, 3] + q[j, 3]) * ex + (q[i, 4] + q[j, 4]) * ey + (q[i, 5] + q[j, 5]) * ez
+                    fz += (q[i, 6] + q[j, 6]) * ex + (q[i, 7] + q[j, 7]) * ey + (q[i, 8] + q[j, 8]) * ez
             fx, fy, fz = _repulsion_row(e0 + nb, ptr[i + 1], xi, yi, zi, ri, pos, rad, nbr, uniform, s0, reff0, b,
                                         fx, fy, fz)
             out[i, 0] = fx
@@ -356,10 +378,10 @@ def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_res
 
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
-def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, compress, uniform,
-                   stats, v, mobile, x0, out, part):
-    """forces_nl for a uniform radius, rest length r_i + r_j and one coefficient set (the
-    paper's tissue; same arguments, the unused ones ignored). The bond loop is
+def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, compress, vol, q, ref,
+                   uniform, stats, v, mobile, x0, out, part):
+    """forces_nl for a uniform radius and one coefficient set (the paper's tissue, either
+    rest-length mode; same arguments, the unused ones ignored). The bond loop is
     branch-free (clamped overlap and strain give exactly zero outside their ranges) with
     one division per entry, which lets LLVM vectorise it (AVX2 gathers, 4 entries)."""
     m = pos.shape[0]
@@ -402,16 +424,24 @@ def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contac
                 dz = pos[j, 2] - zi
                 d = math.sqrt(dx * dx + dy * dy + dz * dz)
                 a = math.sqrt(reff0 * max(s0 - d, 0.0))
-                q = 4.0 * a - C3PI * reff0
-                q2 = q * q
+                qh = 4.0 * a - C3PI * reff0
+                q2 = qh * qh
                 fh = kh * a * a * a * (16.0 * a * a - C36PI * a * reff0 + C27PI2 * reff0 * reff0)
-                st = max(d - s0, lo) / s0
+                l0 = s0 if contact_rest else brest[e + boff]
+                st = max(d - l0, lo) / l0
                 sa = abs(st)
                 p = ((((c5 * sa + c4) * sa + c3) * sa + c2) * sa + c1) * sa + c0
                 w = (ss0 * p * st * q2 - fh) / (q2 * d)
                 fx += w * dx
                 fy += w * dy
                 fz += w * dz
+                if vol:
+                    ex = ref[j, 0] - ref[i, 0]
+                    ey = ref[j, 1] - ref[i, 1]
+                    ez = ref[j, 2] - ref[i, 2]
+                    fx += (q[i, 0] + q[j, 0]) * ex + (q[i, 1] + q[j, 1]) * ey + (q[i, 2] + q[j, 2]) * ez
+                    fy += (q[i, 3] + q[j, 3]) * ex + (q[i, 4] + q[j, 4]) * ey + (q[i, 5] + q[j, 5]) * ez
+                    fz += (q[i, 6] + q[j, 6]) * ex + (q[i, 7] + q[j, 7]) * ey + (q[i, 8] + q[j, 8]) * ez
             fx, fy, fz = _repulsion_row(e0 + nb, ptr[i + 1], xi, yi, zi, ri, pos, rad, nbr, uniform, s0, reff0, b,
                                         fx, fy, fz)
             out[i, 0] = fx
@@ -447,7 +477,7 @@ def reduce_parts(part):
 
 
 @njit(cache=True, parallel=True)
-def virial_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, compress, volume, out):
+def virial_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, compress, vol, q, volume, out):
     """Per-agent virial stress (design §3, MPa) into out (M,3,3) from the tissue
     neighbour list (see forces_nl)."""
     m = pos.shape[0]
@@ -487,6 +517,10 @@ def virial_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_res
             sxy += w * dx * dy
             sxz += w * dx * dz
             syz += w * dy * dz
+        if vol:
+            sxx += q[i, 9]
+            syy += q[i, 9]
+            szz += q[i, 9]
         vv = 1.0 / volume[i]
         out[i, 0, 0] = sxx * vv
         out[i, 1, 1] = syy * vv

@@ -73,7 +73,8 @@ def _pair_terms(pos, rad, bonds, coefficients, b, rest_length):
     return bonds, coef, rest, ov
 
 
-def interaction_forces_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, compress=False):
+def interaction_forces_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, compress=False,
+                          volume_modulus=0.0, agent_volume=None, reference_positions=None):
     """Reference of ab_models.interaction_forces (M,3) N."""
     bonds, coef, rest, ov = _pair_terms(pos, rad, bonds, coefficients, b, rest_length)
     out = np.zeros_like(pos)
@@ -88,19 +89,29 @@ def interaction_forces_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None
         fv = (f / d)[:, None] * vec
         np.add.at(out, i, fv)
         np.add.at(out, j, -fv)
+    if volume_modulus:
+        from .volumetric import volumetric_forces_np
+        out += volumetric_forces_np(pos, reference_positions, bonds, volume_modulus, agent_volume)
     return out
 
 
-def total_energy_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, compress=False):
-    """Total pair energy (N mm) of a configuration: bonds plus all overlapping pairs."""
+def total_energy_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, compress=False,
+                    volume_modulus=0.0, agent_volume=None, reference_positions=None):
+    """Total energy (N mm) of a configuration: bonds plus all overlapping pairs, plus the
+    volumetric term of ab_models.volumetric if volume_modulus > 0."""
     bonds, coef, rest, ov = _pair_terms(pos, rad, bonds, coefficients, b, rest_length)
+    ev = 0.0
+    if volume_modulus:
+        from .volumetric import volumetric_energy_np
+        ev = volumetric_energy_np(pos, reference_positions, bonds, volume_modulus, agent_volume)
     db = np.linalg.norm(pos[bonds[:, 1]] - pos[bonds[:, 0]], axis=1)
     do = np.linalg.norm(pos[ov[:, 1]] - pos[ov[:, 0]], axis=1)
     return float(np.sum(bond_energy_np(db, rest, rad[bonds[:, 0]], rad[bonds[:, 1]], coef, compress))
-                 + np.sum(hertz_energy_np(do, rad[ov[:, 0]], rad[ov[:, 1]], b)))
+                 + np.sum(hertz_energy_np(do, rad[ov[:, 0]], rad[ov[:, 1]], b)) + ev)
 
 
-def virial_stress_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, volume=None, compress=False):
+def virial_stress_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, volume=None, compress=False,
+                     volume_modulus=0.0, agent_volume=None, reference_positions=None):
     """Reference of ab_models.virial_stress (M,3,3) MPa."""
     bonds, coef, rest, ov = _pair_terms(pos, rad, bonds, coefficients, b, rest_length)
     out = np.zeros((pos.shape[0], 3, 3))
@@ -118,4 +129,8 @@ def virial_stress_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, vol
         lj = rad[j] + 0.5 * (d - rad[i] - rad[j])
         np.add.at(out, i, (f * li)[:, None, None] * nn)
         np.add.at(out, j, (f * lj)[:, None, None] * nn)
+    if volume_modulus:
+        from .volumetric import volumetric_pressure_terms_np
+        out += volumetric_pressure_terms_np(pos, reference_positions, bonds, volume_modulus,
+                                            agent_volume)[:, None, None] * np.eye(3)
     return out / vol[:, None, None]

@@ -38,6 +38,7 @@ class Tissue:
     order: np.ndarray
     _nlist: object = field(default=None, repr=False, compare=False)
     images: object = field(default=None, repr=False, compare=False)
+    _vol_q: object = field(default=None, repr=False, compare=False)  # work array of ab_models.volumetric
 
     @property
     def n_agents(self):

@@ -50,6 +50,13 @@ def bond_calibration_path(name_or_path: str) -> Path:
 
 def bond_coefficients(scene: dict) -> np.ndarray:
     """The bond c_1..c_6 (MPa) of the scene: from its calibration file or its coefficients."""
+    return bond_parameters(scene)[0]
+
+
+def bond_parameters(scene: dict) -> tuple[np.ndarray, float]:
+    """(c_1..c_6 in MPa, volume modulus K in MPa) of the scene: both from its calibration
+    file (fitted together; K = 0 in a calibration without one), or coefficients_mpa and
+    volume_modulus_mpa when agents.calibration is empty."""
     a = scene["agents"]
     if a["calibration"]:
         from .errors import SceneError
@@ -71,8 +78,15 @@ def bond_coefficients(scene: dict) -> np.ndarray:
         if made_for and (made_for == "contact") != (a["rest_length"] == "contact"):
             raise SceneError(f"agents.calibration {path} was fitted with rest_length {made_for!r} but the "
                              f"scene uses {a['rest_length']!r}; recalibrate or change agents.rest_length")
-        return coeffs
-    return np.asarray(a["coefficients_mpa"], dtype=float)
+        kv = data.get("volume_modulus_mpa", 0.0)
+        if not (isinstance(kv, (int, float)) and math.isfinite(kv) and kv >= 0):
+            raise SceneError(f"agents.calibration {path}: volume_modulus_mpa must be a number >= 0, got {kv!r}")
+        if a["volume_modulus_mpa"]:
+            raise SceneError(f"agents.volume_modulus_mpa = {a['volume_modulus_mpa']} with agents.calibration {path}: "
+                             f"a calibration carries its own volume modulus ({kv} MPa, fitted with its c_k); "
+                             "set volume_modulus_mpa only with coefficients_mpa (calibration = \"\")")
+        return coeffs, float(kv)
+    return np.asarray(a["coefficients_mpa"], dtype=float), float(a["volume_modulus_mpa"])
 
 
 def _fe_stage(scene: dict, stage: Path, comm, progress: bool) -> dict:
@@ -309,8 +323,7 @@ def _agent_stage(scene: dict, stage: Path, fe_summary: dict, items: set, progres
     t0 = time.perf_counter()
 
     points, seed_info = seed_agents(scene, history)
-    field = ab_models.ForceField(bond_coefficients(scene), B=a["repulsion_b_mpa"],
-                                 rest_length=a["rest_length"], bond_compression=a["bond_compression"])
+    coefficients, volume_modulus = bond_parameters(scene)
     radii = np.full(len(points), a["radius_mm"])
     pre = None
     x_range = (history.nodes[:, 0].min(), history.nodes[:, 0].max())
@@ -330,6 +343,13 @@ def _agent_stage(scene: dict, stage: Path, fe_summary: dict, items: set, progres
     else:
         tissue = ab_models.make_tissue(points, radii, cutoff=a["bond_cutoff"], rest_length=a["rest_length"])
     n_real = tissue.n_real
+    # the volumetric term's energy scale: the reference wall volume per agent (plane agents
+    # count by their share of the domain, ab_models.symmetry.agent_share)
+    from ab_models.symmetry import agent_share
+    agent_volume = wall_volume(scene) / float(agent_share(tissue).sum())
+    field = ab_models.ForceField(coefficients, B=a["repulsion_b_mpa"], rest_length=a["rest_length"],
+                                 bond_compression=a["bond_compression"], volume_modulus=volume_modulus,
+                                 agent_volume=agent_volume)
     if a["equilibrate_seeded"] and a["rest_length"] == "contact":
         held = tissue.mobile.copy()  # images and on-plane axes stay immobile
         tissue.mobile[:n_real] &= ~_boundary_layer(tissue.positions[:n_real], scene, 2 * a["radius_mm"])[:, None]
@@ -380,7 +400,8 @@ def _agent_stage(scene: dict, stage: Path, fe_summary: dict, items: set, progres
                "symmetry_planes": [[int(ax), float(pos)] for ax, pos in planes],
                "inner_radius_mm": radii["ab_inner"], "outer_radius_mm": radii["ab_outer"],
                "wall_s": ab_wall, **seed_info,
-               "bond_coefficients_mpa": [float(v) for v in bond_coefficients(scene)],
+               "bond_coefficients_mpa": [float(v) for v in coefficients],
+               "volume_modulus_mpa": volume_modulus, "agent_volume_mm3": agent_volume,
                "pre_equilibration": _report_dict(pre), "drive": _report_dict(drive)},
     }
 

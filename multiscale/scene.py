@@ -136,9 +136,16 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                 "Bond polynomial c_1..c_6 (>= 0; ISR3D media defaults).",
                                 lambda v: len(v) == 6 and all(c >= 0 for c in v),
                                 "six numbers >= 0"),
+        "volume_modulus_mpa": Key(0.0, float, "MPa", "Bulk modulus K of the volumetric many-body "
+                                  "term (ab_models.volumetric) used with coefficients_mpa; a calibration "
+                                  "carries its own K (media_paper_bonds: 1.0), so set it only with "
+                                  "calibration = \"\". 0: the paper's pair model.", _nonneg, ">= 0"),
         "calibration": Key("media_paper_bonds", str, "-", "Agent bond calibration: shipped name "
                            "(ab_models/data/NAME.json) or a JSON from `multiscale calibrate agents`; "
-                           "empty uses coefficients_mpa."),
+                           "empty uses coefficients_mpa and volume_modulus_mpa. Shipped: "
+                           "media_paper_bonds (with the volumetric term, K = 1 MPa), "
+                           "media_paper_bonds_pair (pair forces only), media_paper_bonds_tension "
+                           "(bond_compression 'none')."),
         "repulsion_b_mpa": Key(0.2, float, "MPa", "Elastic constant B of the Hertz repulsion.",
                                _positive, "> 0"),
         "seed": Key(0, int, "-", "Random seed of the seeding.", _nonneg, ">= 0"),

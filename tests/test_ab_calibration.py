@@ -32,8 +32,7 @@ def test_boundary_stress_equals_volume_consistent_virial():
     # virial theorem: they differ only by the grips' thickness over the length
     assert np.all(np.abs(v - s)[1:] <= bound[1:] + 1e-9)
     # the linear basis reproduces the reaction at fixed configuration
-    f = np.array(res["force_n"])
-    assert np.allclose(res["H"] + res["G"] @ field.coefficients[0], f, rtol=1e-9, atol=1e-12)
+    assert np.allclose(res["H"] + res["G"] @ field.coefficients[0], res["stress_mpa"], rtol=1e-9, atol=1e-12)
 
 
 def test_cli_bad_input_writes_nothing(tmp_path):
@@ -69,6 +68,23 @@ def test_pure_shear_block_follows_the_prescribed_kinematics():
     assert np.ptp(y) == pytest.approx(np.ptp(y0) / 1.1, rel=0.02)
     assert res["area_mm2"][1] == pytest.approx(res["area_mm2"][0] / 1.1, rel=1e-12)
     assert res["stress_mpa"][1] > 0
+    # the stress is the deviatoric sigma_xx - sigma_yy; the held y faces carry a reaction
+    assert res["stress_mpa"][1] == pytest.approx(res["sigma_xx_mpa"][1] - res["sigma_yy_mpa"][1], rel=1e-12)
+
+
+def test_volumetric_term_calibrates_linearly_in_pure_shear():
+    """With the volumetric term (K fixed) the test's stress is still H + G c: H carries the
+    Hertz and volumetric reactions, G the bond terms; in pure shear (J = 1 imposed) the
+    volumetric term adds almost nothing to sigma_xx - sigma_yy."""
+    block = cal.make_block(size=(0.3, 0.16, 0.16), radius=0.015, cutoff=1.5, seed=2, rest_length="initial")
+    vol = 0.3 * 0.16 * 0.16 / block.tissue.n_agents
+    kw = dict(rest_length="tissue", bond_compression="odd")
+    with_k = ForceField([0.2, 0, 0, 0, 0, 0], volume_modulus=1.0, agent_volume=vol, **kw)
+    res = cal.run_uniaxial(block, with_k, [1.0, 1.1], tol=1e-4, basis=True, mode="pure_shear")
+    assert all(res["converged"])
+    assert np.allclose(res["H"] + res["G"] @ with_k.coefficients[0], res["stress_mpa"], rtol=1e-9, atol=1e-12)
+    plain = cal.run_uniaxial(block, ForceField([0.2, 0, 0, 0, 0, 0], **kw), [1.0, 1.1], tol=1e-4, mode="pure_shear")
+    assert res["stress_mpa"][1] == pytest.approx(plain["stress_mpa"][1], rel=0.1)
 
 
 def test_bonds_resisting_compression_calibrate_linearly():
@@ -80,5 +96,4 @@ def test_bonds_resisting_compression_calibrate_linearly():
     assert all(res["converged"])
     s = np.array(res["stress_mpa"])
     assert abs(s[0]) < 1e-3 * s[1] and s[1] > 0
-    f = np.array(res["force_n"])
-    assert np.allclose(res["H"] + res["G"] @ field.coefficients[0], f, rtol=1e-9, atol=1e-12)
+    assert np.allclose(res["H"] + res["G"] @ field.coefficients[0], res["stress_mpa"], rtol=1e-9, atol=1e-12)

@@ -194,7 +194,9 @@ def test_fast_and_half_kernels_match_reference_and_are_thread_independent():
             part_f = np.zeros((kernels.NCHUNK, 6))
             part_h = np.zeros((kernels.NCHUNK, 6))
             kernels.forces_nl_fast(t.positions, t.radius, nl.ptr, nl.nbr, t.bond_ptr, t.bond_rest, t.layer,
-                                   field.pair_table(1), 1, field.B, True, False, True, True, v, mob, nl.x0, np.empty((m, 3)),
+                                   field.pair_table(1), 1, field.B, True, False, False, np.zeros((1, 10)), t.reference, True,
+                                   True, v, mob, nl.x0,
+                                   np.empty((m, 3)),
                                    part_f)
             kernels.forces_half_fast(t.positions, t.radius, hptr, hmid, hnbr, field.pair_table(1), field.B, True, v,
                                      mob, nl.x0, half, part_h)

@@ -44,6 +44,8 @@ from ab_models import integrate_kernels as ik
 from ab_models._atomic import write_text_atomic
 from ab_models.dynamics import neighbour_list
 
+_NO_Q = np.zeros((1, 10))  # the kernel benchmarks run without the volumetric term (ab_models.volumetric)
+
 L, RI, RO, R = 4.5, 1.26, 2.32, 0.015
 PAPER_AGENTS = 1767269
 CUTOFF = 1.5
@@ -128,7 +130,28 @@ def bench_half_and_step(tissue, field):
 
     def full():
         kernels.forces_nl_fast(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest,
-                               tissue.layer, table, 1, field.B, True, False, True, True, v, mob, nl.x0, f1, part)
+                               tissue.layer, table, 1, field.B, True, False, False, _NO_Q, tissue.reference, True, True, v,
+                               mob, nl.x0, f1, part)
+
+    # the shipped scenes' model: rest length "initial", bonds resisting compression, and the
+    # volumetric term (ab_models.volumetric, K = 1 MPa): its per-agent pass, then the kernel
+    from ab_models import volumetric
+    qbuf = np.empty((m, 10))
+    vol_agent = 0.8 * (2 * float(tissue.radius[0])) ** 3  # order of the wall volume per agent (timing only)
+
+    def full_initial():
+        kernels.forces_nl_fast(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest,
+                               tissue.layer, table, 1, field.B, False, True, False, _NO_Q, tissue.reference, True,
+                               True, v, mob, nl.x0, f1, part)
+
+    def vol_terms():
+        volumetric.agent_terms(tissue.positions, tissue.reference, tissue.bond_ptr, tissue.bond_nbr, 1.0, vol_agent,
+                               out=qbuf)
+
+    def full_vol():
+        kernels.forces_nl_fast(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest,
+                               tissue.layer, table, 1, field.B, False, True, True, qbuf, tissue.reference, True,
+                               True, v, mob, nl.x0, f1, part)
 
     def halfk():
         kernels.forces_half_fast(tissue.positions, tissue.radius, hptr, hmid, hnbr, table, field.B, True, v, mob,
@@ -142,14 +165,14 @@ def bench_half_and_step(tissue, field):
     def step_two_pass():
         vmax2 = ik.fire_update(x, vv, f1, mob, 0.0, 0.1, 0.0, False)
         ik.fire_move(x, vv, mob, 0.0, 1.0)
-    for fn in (full, halfk, step_fused, step_two_pass):
+    for fn in (full, halfk, step_fused, step_two_pass, full_initial, vol_terms, full_vol):
         fn()
-    res = {k: [] for k in ("full", "half", "fused", "two")}
-    for _ in range(3):  # interleaved blocks: the same load for both variants
-        res["full"].append(_timed(full, 5))
-        res["half"].append(_timed(halfk, 5))
-        res["fused"].append(_timed(step_fused, 5))
-        res["two"].append(_timed(step_two_pass, 5))
+    variants = {"full": full, "half": halfk, "fused": step_fused, "two": step_two_pass, "initial": full_initial,
+                "vol_terms": vol_terms, "vol": full_vol}
+    res = {k: [] for k in variants}
+    for _ in range(3):  # interleaved blocks: the same load for every variant
+        for k, fn in variants.items():
+            res[k].append(_timed(fn, 5))
     med = {k: (float(np.median([a for a, _ in r])), float(np.median([c for _, c in r]))) for k, r in res.items()}
     e = nl.n_entries
     he = int(hptr[-1])
@@ -162,7 +185,12 @@ def bench_half_and_step(tissue, field):
             "fire_step_fused_s": med["fused"][0], "fire_step_fused_cpu_s": med["fused"][1],
             "fire_step_two_pass_s": med["two"][0], "fire_step_two_pass_cpu_s": med["two"][1],
             "force_plus_step_s (nl_fast kernel with sums + fused step, no rebuild)": med["full"][0] + med["fused"][0],
-            "force_plus_step_cpu_s": med["full"][1] + med["fused"][1]}
+            "force_plus_step_cpu_s": med["full"][1] + med["fused"][1],
+            "nl_fast_kernel_initial_rest_odd_s": med["initial"][0],
+            "volumetric_terms_pass_s": med["vol_terms"][0],
+            "nl_fast_kernel_initial_rest_odd_volumetric_s": med["vol"][0],
+            "shipped_model_force_plus_step_s (volumetric pass + kernel + fused step)":
+                med["vol_terms"][0] + med["vol"][0] + med["fused"][0]}
 
 
 def main():
@@ -250,7 +278,8 @@ def main():
     old = []
     for _ in range(8):
         ts = time.perf_counter()
-        kernels.forces_csr(tissue.positions, tissue.radius, optr, onbr, orest, orow, table, field.B, True, False, fbuf)
+        kernels.forces_csr(tissue.positions, tissue.radius, optr, onbr, orest, orow, table, field.B, True, False, False, _NO_Q,
+                           tissue.reference, fbuf)
         old.append(time.perf_counter() - ts)
     t_old = float(np.median(old))
     del optr, onbr, orest, orow
