@@ -109,8 +109,12 @@ def volumetric_terms(tissue, field):
 
 def _kernel_call(tissue, field, nl, out, stats, v, mobile):
     table = field.pair_table(nl.n_layers)
-    fast = nl.uniform and table.shape[0] == 1
-    kern = kernels.forces_nl_fast if fast else kernels.forces_nl
+    kern = kernels.forces_nl
+    if nl.uniform and table.shape[0] == 1:
+        if not field.contact_rest:
+            kern = kernels.forces_nl_fast_rest
+        elif not field.volumetric:
+            kern = kernels.forces_nl_fast
     part = np.zeros((kernels.NCHUNK, 6))
     q = volumetric_terms(tissue, field)
     kern(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest, tissue.layer, table,

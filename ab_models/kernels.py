@@ -235,6 +235,33 @@ def _repulsion_row(e_lo, e_hi, xi, yi, zi, ri, pos, rad, nbr, uniform, s0, reff0
     return fx, fy, fz
 
 
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def _volumetric_row(i, e_lo, e_hi, nbr, q, ref, fx, fy, fz):
+    """The volumetric term's force on agent i, sum over its bond entries e_lo..e_hi-1 of
+    (Q_i + Q_j) D_ij (``ab_models.volumetric``), added to (fx, fy, fz)."""
+    q0 = q[i, 0]
+    q1 = q[i, 1]
+    q2 = q[i, 2]
+    q3 = q[i, 3]
+    q4 = q[i, 4]
+    q5 = q[i, 5]
+    q6 = q[i, 6]
+    q7 = q[i, 7]
+    q8 = q[i, 8]
+    xi = ref[i, 0]
+    yi = ref[i, 1]
+    zi = ref[i, 2]
+    for e in range(e_lo, e_hi):
+        j = nbr[e]
+        ex = ref[j, 0] - xi
+        ey = ref[j, 1] - yi
+        ez = ref[j, 2] - zi
+        fx += (q0 + q[j, 0]) * ex + (q1 + q[j, 1]) * ey + (q2 + q[j, 2]) * ez
+        fy += (q3 + q[j, 3]) * ex + (q4 + q[j, 4]) * ey + (q5 + q[j, 5]) * ez
+        fz += (q6 + q[j, 6]) * ex + (q7 + q[j, 7]) * ey + (q8 + q[j, 8]) * ez
+    return fx, fy, fz
+
+
 @njit(cache=True, inline="always")
 def _agent_stats(i, fx, fy, fz, xi, yi, zi, v, mobile, x0, p_fv, p_ff, p_vv, p_fm, p_dx, p_vm):
     """Agent i's share of the integrators' sums: (sum F.v, sum |F|^2, sum |v|^2, max |F_i|^2,
@@ -353,15 +380,10 @@ def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_res
                 fx += w * dx
                 fy += w * dy
                 fz += w * dz
-                if vol:
-                    ex = ref[j, 0] - ref[i, 0]
-                    ey = ref[j, 1] - ref[i, 1]
-                    ez = ref[j, 2] - ref[i, 2]
-                    fx += (q[i, 0] + q[j, 0]) * ex + (q[i, 1] + q[j, 1]) * ey + (q[i, 2] + q[j, 2]) * ez
-                    fy += (q[i, 3] + q[j, 3]) * ex + (q[i, 4] + q[j, 4]) * ey + (q[i, 5] + q[j, 5]) * ez
-                    fz += (q[i, 6] + q[j, 6]) * ex + (q[i, 7] + q[j, 7]) * ey + (q[i, 8] + q[j, 8]) * ez
             fx, fy, fz = _repulsion_row(e0 + nb, ptr[i + 1], xi, yi, zi, ri, pos, rad, nbr, uniform, s0, reff0, b,
                                         fx, fy, fz)
+            if vol:  # a loop of its own: the bond loop above stays branch-free (vectorised)
+                fx, fy, fz = _volumetric_row(i, e0, e0 + nb, nbr, q, ref, fx, fy, fz)
             out[i, 0] = fx
             out[i, 1] = fy
             out[i, 2] = fz
@@ -380,8 +402,9 @@ def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_res
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
 def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, compress, vol, q, ref,
                    uniform, stats, v, mobile, x0, out, part):
-    """forces_nl for a uniform radius and one coefficient set (the paper's tissue, either
-    rest-length mode; same arguments, the unused ones ignored). The bond loop is
+    """forces_nl for a uniform radius, rest length r_i + r_j and one coefficient set, without
+    the volumetric term (the paper's tissue; same arguments, the unused ones ignored: the
+    caller routes contact_rest False or vol True elsewhere). The bond loop is
     branch-free (clamped overlap and strain give exactly zero outside their ranges) with
     one division per entry, which lets LLVM vectorise it (AVX2 gathers, 4 entries)."""
     m = pos.shape[0]
@@ -427,7 +450,83 @@ def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contac
                 qh = 4.0 * a - C3PI * reff0
                 q2 = qh * qh
                 fh = kh * a * a * a * (16.0 * a * a - C36PI * a * reff0 + C27PI2 * reff0 * reff0)
-                l0 = s0 if contact_rest else brest[e + boff]
+                st = max(d - s0, lo) / s0
+                sa = abs(st)
+                p = ((((c5 * sa + c4) * sa + c3) * sa + c2) * sa + c1) * sa + c0
+                w = (ss0 * p * st * q2 - fh) / (q2 * d)
+                fx += w * dx
+                fy += w * dy
+                fz += w * dz
+            fx, fy, fz = _repulsion_row(e0 + nb, ptr[i + 1], xi, yi, zi, ri, pos, rad, nbr, uniform, s0, reff0, b,
+                                        fx, fy, fz)
+            out[i, 0] = fx
+            out[i, 1] = fy
+            out[i, 2] = fz
+            if stats:
+                p_fv, p_ff, p_vv, p_fm, p_dx, p_vm = _agent_stats(i, fx, fy, fz, xi, yi, zi, v, mobile, x0,
+                                                                 p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
+        if stats:
+            part[c, 0] = p_fv
+            part[c, 1] = p_ff
+            part[c, 2] = p_vv
+            part[c, 3] = p_fm
+            part[c, 4] = p_dx
+            part[c, 5] = p_vm
+
+
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
+def forces_nl_fast_rest(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, compress, vol, q,
+                        ref, uniform, stats, v, mobile, x0, out, part):
+    """forces_nl_fast with each bond's stored rest length brest (rest-length mode "initial",
+    the shipped scenes) and the volumetric term if ``vol``. A kernel of its own: one kernel
+    for both rest-length modes (a select, or two loops) measured 25-35 % slower in the
+    contact mode at 10^6 agents. The bond loop is
+    branch-free (clamped overlap and strain give exactly zero outside their ranges) with
+    one division per entry, which lets LLVM vectorise it (AVX2 gathers, 4 entries)."""
+    m = pos.shape[0]
+    size = (m + NCHUNK - 1) // NCHUNK
+    r0 = rad[0]
+    s0 = 2.0 * r0
+    reff0 = 0.5 * r0
+    ss0 = s0 * s0
+    kh = 8.0 * b / (3.0 * reff0)
+    c0 = coef[0, 0]
+    c1 = coef[0, 1]
+    c2 = coef[0, 2]
+    c3 = coef[0, 3]
+    c4 = coef[0, 4]
+    c5 = coef[0, 5]
+    lo = -1e300 if compress else 0.0
+    for c in prange(NCHUNK):
+        p_fv = 0.0
+        p_ff = 0.0
+        p_vv = 0.0
+        p_fm = 0.0
+        p_dx = 0.0
+        p_vm = 0.0
+        for i in range(c * size, min(m, (c + 1) * size)):
+            xi = pos[i, 0]
+            yi = pos[i, 1]
+            zi = pos[i, 2]
+            ri = rad[i]
+            li = layer[i] * nlay
+            e0 = ptr[i]
+            nb = bptr[i + 1] - bptr[i]
+            boff = bptr[i] - e0
+            fx = 0.0
+            fy = 0.0
+            fz = 0.0
+            for e in range(e0, e0 + nb):
+                j = nbr[e]
+                dx = pos[j, 0] - xi
+                dy = pos[j, 1] - yi
+                dz = pos[j, 2] - zi
+                d = math.sqrt(dx * dx + dy * dy + dz * dz)
+                a = math.sqrt(reff0 * max(s0 - d, 0.0))
+                qh = 4.0 * a - C3PI * reff0
+                q2 = qh * qh
+                fh = kh * a * a * a * (16.0 * a * a - C36PI * a * reff0 + C27PI2 * reff0 * reff0)
+                l0 = brest[e + boff]
                 st = max(d - l0, lo) / l0
                 sa = abs(st)
                 p = ((((c5 * sa + c4) * sa + c3) * sa + c2) * sa + c1) * sa + c0
@@ -435,15 +534,10 @@ def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contac
                 fx += w * dx
                 fy += w * dy
                 fz += w * dz
-                if vol:
-                    ex = ref[j, 0] - ref[i, 0]
-                    ey = ref[j, 1] - ref[i, 1]
-                    ez = ref[j, 2] - ref[i, 2]
-                    fx += (q[i, 0] + q[j, 0]) * ex + (q[i, 1] + q[j, 1]) * ey + (q[i, 2] + q[j, 2]) * ez
-                    fy += (q[i, 3] + q[j, 3]) * ex + (q[i, 4] + q[j, 4]) * ey + (q[i, 5] + q[j, 5]) * ez
-                    fz += (q[i, 6] + q[j, 6]) * ex + (q[i, 7] + q[j, 7]) * ey + (q[i, 8] + q[j, 8]) * ez
             fx, fy, fz = _repulsion_row(e0 + nb, ptr[i + 1], xi, yi, zi, ri, pos, rad, nbr, uniform, s0, reff0, b,
                                         fx, fy, fz)
+            if vol:  # a loop of its own: the bond loop above stays branch-free (vectorised)
+                fx, fy, fz = _volumetric_row(i, e0, e0 + nb, nbr, q, ref, fx, fy, fz)
             out[i, 0] = fx
             out[i, 1] = fy
             out[i, 2] = fz

@@ -46,7 +46,7 @@ from numba import njit, prange
 SPAN_MIN = 0.3
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath={"contract", "reassoc", "arcp", "nsz"})
 def _terms(pos, ref, bptr, bnbr, kv, out):
     """out[i] = [Q_i (9, row-major), K V (J_i - 1) J_i]; kv = K V (N mm)."""
     m = pos.shape[0]

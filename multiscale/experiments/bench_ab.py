@@ -137,21 +137,22 @@ def bench_half_and_step(tissue, field):
     # volumetric term (ab_models.volumetric, K = 1 MPa): its per-agent pass, then the kernel
     from ab_models import volumetric
     qbuf = np.empty((m, 10))
+    f3 = np.empty((m, 3))  # the shipped-model variants write here (f1, f2: the half/full comparison)
     vol_agent = 0.8 * (2 * float(tissue.radius[0])) ** 3  # order of the wall volume per agent (timing only)
 
     def full_initial():
-        kernels.forces_nl_fast(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest,
+        kernels.forces_nl_fast_rest(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest,
                                tissue.layer, table, 1, field.B, False, True, False, _NO_Q, tissue.reference, True,
-                               True, v, mob, nl.x0, f1, part)
+                               True, v, mob, nl.x0, f3, part)
 
     def vol_terms():
         volumetric.agent_terms(tissue.positions, tissue.reference, tissue.bond_ptr, tissue.bond_nbr, 1.0, vol_agent,
                                out=qbuf)
 
     def full_vol():
-        kernels.forces_nl_fast(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest,
+        kernels.forces_nl_fast_rest(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest,
                                tissue.layer, table, 1, field.B, False, True, True, qbuf, tissue.reference, True,
-                               True, v, mob, nl.x0, f1, part)
+                               True, v, mob, nl.x0, f3, part)
 
     def halfk():
         kernels.forces_half_fast(tissue.positions, tissue.radius, hptr, hmid, hnbr, table, field.B, True, v, mob,
@@ -186,9 +187,9 @@ def bench_half_and_step(tissue, field):
             "fire_step_two_pass_s": med["two"][0], "fire_step_two_pass_cpu_s": med["two"][1],
             "force_plus_step_s (nl_fast kernel with sums + fused step, no rebuild)": med["full"][0] + med["fused"][0],
             "force_plus_step_cpu_s": med["full"][1] + med["fused"][1],
-            "nl_fast_kernel_initial_rest_odd_s": med["initial"][0],
+            "nl_fast_rest_kernel_initial_rest_odd_s": med["initial"][0],
             "volumetric_terms_pass_s": med["vol_terms"][0],
-            "nl_fast_kernel_initial_rest_odd_volumetric_s": med["vol"][0],
+            "nl_fast_rest_kernel_initial_rest_odd_volumetric_s": med["vol"][0],
             "shipped_model_force_plus_step_s (volumetric pass + kernel + fused step)":
                 med["vol_terms"][0] + med["vol"][0] + med["fused"][0]}
 
