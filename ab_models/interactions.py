@@ -76,7 +76,7 @@ def _prepare(positions, radii, bonds, coefficients, B, rest_length):
     all_rows = np.concatenate([rows, np.zeros(len(ov), np.int64)])
     ptr, nbr, (rest2, rows2) = pairs_to_csr(m, pairs, [all_rest, all_rows])
     return (p, r, ptr, nbr, np.ascontiguousarray(rest2), np.ascontiguousarray(rows2), np.ascontiguousarray(table),
-            bonds, rest)
+            bonds)
 
 
 def _volumetric_terms(p, bonds, reference, volume_modulus, agent_volume):
@@ -114,7 +114,7 @@ def interaction_forces(positions, radii, bonds, coefficients, B=0.2, rest_length
     ``ab_models.volumetric`` over the bonds. Convention: scalar pair force > 0 is
     attraction."""
     compress = _compress_flag(bond_compression)
-    p, r, ptr, nbr, rest, rows, table, bonds, _ = _prepare(positions, radii, bonds, coefficients, B, rest_length)
+    p, r, ptr, nbr, rest, rows, table, bonds = _prepare(positions, radii, bonds, coefficients, B, rest_length)
     vol, q, x0 = _volumetric_terms(p, bonds, reference_positions, volume_modulus, agent_volume)
     out = np.empty_like(p)
     kernels.forces_csr(p, r, ptr, nbr, rest, rows, table, float(B), False, compress, vol, q, x0, out)
@@ -142,9 +142,9 @@ def virial_stress(positions, radii, bonds, coefficients, B=0.2, rest_length=None
     overlapping pairs, l_ij = R_i + (d_ij - R_i - R_j)/2. volume None: sphere volume
     4/3 pi R_i^3 (paper); a scalar or (M,) mm^3: tissue volume per agent. bond_compression,
     volume_modulus, agent_volume and reference_positions as in interaction_forces (the
-    term adds K V ln J_i / V_i on the diagonal)."""
+    term adds K V (J_i - 1) J_i / V_i on the diagonal)."""
     compress = _compress_flag(bond_compression)
-    p, r, ptr, nbr, rest, rows, table, bonds, _ = _prepare(positions, radii, bonds, coefficients, B, rest_length)
+    p, r, ptr, nbr, rest, rows, table, bonds = _prepare(positions, radii, bonds, coefficients, B, rest_length)
     vflag, q, _ = _volumetric_terms(p, bonds, reference_positions, volume_modulus, agent_volume)
     vol = _volume(volume, r)
     out = np.empty((p.shape[0], 3, 3))
