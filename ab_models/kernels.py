@@ -299,6 +299,17 @@ def _agent_stats(i, fx, fy, fz, xi, yi, zi, v, mobile, x0, p_fv, p_ff, p_vv, p_f
 
 
 @njit(cache=True, inline="always")
+def _store_part(part, c, p_fv, p_ff, p_vv, p_fm, p_dx, p_vm):
+    """Chunk c's integrator sums (see _agent_stats) into part[c]."""
+    part[c, 0] = p_fv
+    part[c, 1] = p_ff
+    part[c, 2] = p_vv
+    part[c, 3] = p_fm
+    part[c, 4] = p_dx
+    part[c, 5] = p_vm
+
+
+@njit(cache=True, inline="always")
 def _chunk_stats(lo, hi, pos, v, mobile, x0, out, part, c):
     """The sums of _agent_stats over agents lo..hi-1 (forces read back from ``out``) into part[c]."""
     p_fv = 0.0
@@ -310,12 +321,7 @@ def _chunk_stats(lo, hi, pos, v, mobile, x0, out, part, c):
     for i in range(lo, hi):
         p_fv, p_ff, p_vv, p_fm, p_dx, p_vm = _agent_stats(i, out[i, 0], out[i, 1], out[i, 2], pos[i, 0], pos[i, 1],
                                                          pos[i, 2], v, mobile, x0, p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
-    part[c, 0] = p_fv
-    part[c, 1] = p_ff
-    part[c, 2] = p_vv
-    part[c, 3] = p_fm
-    part[c, 4] = p_dx
-    part[c, 5] = p_vm
+    _store_part(part, c, p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
 
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
@@ -391,12 +397,7 @@ def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_res
                 p_fv, p_ff, p_vv, p_fm, p_dx, p_vm = _agent_stats(i, fx, fy, fz, xi, yi, zi, v, mobile, x0,
                                                                  p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
         if stats:
-            part[c, 0] = p_fv
-            part[c, 1] = p_ff
-            part[c, 2] = p_vv
-            part[c, 3] = p_fm
-            part[c, 4] = p_dx
-            part[c, 5] = p_vm
+            _store_part(part, c, p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
 
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
@@ -466,12 +467,7 @@ def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contac
                 p_fv, p_ff, p_vv, p_fm, p_dx, p_vm = _agent_stats(i, fx, fy, fz, xi, yi, zi, v, mobile, x0,
                                                                  p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
         if stats:
-            part[c, 0] = p_fv
-            part[c, 1] = p_ff
-            part[c, 2] = p_vv
-            part[c, 3] = p_fm
-            part[c, 4] = p_dx
-            part[c, 5] = p_vm
+            _store_part(part, c, p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
 
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
@@ -545,12 +541,7 @@ def forces_nl_fast_rest(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, c
                 p_fv, p_ff, p_vv, p_fm, p_dx, p_vm = _agent_stats(i, fx, fy, fz, xi, yi, zi, v, mobile, x0,
                                                                  p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
         if stats:
-            part[c, 0] = p_fv
-            part[c, 1] = p_ff
-            part[c, 2] = p_vv
-            part[c, 3] = p_fm
-            part[c, 4] = p_dx
-            part[c, 5] = p_vm
+            _store_part(part, c, p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
 
 
 @njit(cache=True)

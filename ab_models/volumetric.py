@@ -46,6 +46,14 @@ from numba import njit, prange
 SPAN_MIN = 0.3
 
 
+@njit(cache=True, inline="always")
+def _cofactors(m00, m01, m02, m10, m11, m12, m20, m21, m22):
+    """Cofactor matrix (row-major 9-tuple) of the 3x3 matrix m: cof(m) = det(m) m^-T."""
+    return (m11 * m22 - m12 * m21, m12 * m20 - m10 * m22, m10 * m21 - m11 * m20,
+            m02 * m21 - m01 * m22, m00 * m22 - m02 * m20, m01 * m20 - m00 * m21,
+            m01 * m12 - m02 * m11, m02 * m10 - m00 * m12, m00 * m11 - m01 * m10)
+
+
 @njit(cache=True, parallel=True, fastmath={"contract", "reassoc", "arcp", "nsz"})
 def _terms(pos, ref, bptr, bnbr, kv, out):
     """out[i] = [Q_i (9, row-major), K V (J_i - 1) J_i]; kv = K V (N mm)."""
@@ -81,12 +89,7 @@ def _terms(pos, ref, bptr, bnbr, kv, out):
             b12 += dy * dz
             b22 += dz * dz
         # B^-1 (symmetric) by cofactors
-        c00 = b11 * b22 - b12 * b12
-        c01 = b02 * b12 - b01 * b22
-        c02 = b01 * b12 - b02 * b11
-        c11 = b00 * b22 - b02 * b02
-        c12 = b01 * b02 - b00 * b12
-        c22 = b00 * b11 - b01 * b01
+        c00, c01, c02, _, c11, c12, _, _, c22 = _cofactors(b00, b01, b02, b01, b11, b12, b02, b12, b22)
         detb = b00 * c00 + b01 * c01 + b02 * c02
         trb = (b00 + b11 + b22) / 3.0
         if not detb > SPAN_MIN * trb * trb * trb:
@@ -109,15 +112,7 @@ def _terms(pos, ref, bptr, bnbr, kv, out):
         f21 = a20 * i01 + a21 * i11 + a22 * i12
         f22 = a20 * i02 + a21 * i12 + a22 * i22
         # cofactor matrix of F (= J F^-T)
-        g00 = f11 * f22 - f12 * f21
-        g01 = f12 * f20 - f10 * f22
-        g02 = f10 * f21 - f11 * f20
-        g10 = f02 * f21 - f01 * f22
-        g11 = f00 * f22 - f02 * f20
-        g12 = f01 * f20 - f00 * f21
-        g20 = f01 * f12 - f02 * f11
-        g21 = f02 * f10 - f00 * f12
-        g22 = f00 * f11 - f01 * f10
+        g00, g01, g02, g10, g11, g12, g20, g21, g22 = _cofactors(f00, f01, f02, f10, f11, f12, f20, f21, f22)
         jac = f00 * g00 + f01 * g01 + f02 * g02
         s = kv * (jac - 1.0)                            # P = s cof(F)
         # Q = P B^-1
