@@ -23,6 +23,18 @@ Linear solvers (``linear``):
   near-nullspace) or BoomerAMG (nodal coarsening, rigid-body interpolation vectors),
   reused while effective (rebuilt when the Krylov iteration count doubles or a solve
   fails). Correct, but slow for near-incompressible material (docs/fe_models.md).
+* ``al_gamg``: flexible GMRES on the exact Jacobian K (true-residual norm) with an
+  augmented-Lagrangian preconditioner (``augmented``): the penalty kappa w dJ dJ of the
+  one-point volumetric term is written B^T D B (B: cells x dofs, rows w_c dJ_c/du,
+  D = diag((kappa - gamma) / w)), and the preconditioned vector is the displacement part
+  of an inner GMRES solve of the equivalent mixed system [K - B^T D B, B^T; D B, -I]
+  (cell pressures p = D B du), preconditioned block-triangularly by one GAMG V-cycle of
+  the Jacobian with kappa lowered to gamma = ``al_gamma`` x mu and a diagonal Schur
+  complement (``al_theta``). The inner iteration count still grows with the mesh (the
+  near-checkerboard pressure modes of Q1-P0 defeat the diagonal Schur complement); the
+  AMG is reused across Newton iterations and load steps (rebuilt when the inner
+  iterations per decade of residual reduction grow by ``pc_rebuild_factor`` or a solve
+  fails), B is re-assembled at every Newton iteration.
 * ``auto``: ``lagged_lu`` up to ``AUTO_DIRECT_DOFS`` dofs, ``gamg`` beyond.
 
 Krylov tolerances follow Eisenstat-Walker (inexact Newton) below ``krylov_rtol_max`` and
@@ -55,7 +67,7 @@ from .errors import ConvergenceError, FEInputError
 from .material import cauchy_stress, isochoric_energy, kinematics, volumetric_energy
 from .mesh import END_X0, END_X1, LUMEN
 
-LINEAR_SOLVERS = ("auto", "mumps", "lagged_lu", "gamg", "hypre")
+LINEAR_SOLVERS = ("auto", "mumps", "lagged_lu", "gamg", "hypre", "al_gamg")
 AUTO_DIRECT_DOFS = 1_500_000   # beyond this the LU's memory (~2 GB per 250k dofs) grows
 _DEBUG = bool(os.environ.get("FE_MODELS_DEBUG"))
 ENDS = ("fixed", "free")
@@ -63,6 +75,10 @@ ENDS = ("fixed", "free")
 # about 4x faster (checked: same matrix to round-off). Compile-only flag: the JIT modules
 # are not linked with crtfastmath, so the process's floating-point mode is unchanged.
 JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2", "-ffast-math"]}
+# smoothed-aggregation AMG (gamg, and the inner AMG of al_gamg)
+GAMG_OPTIONS = {"pc_gamg_type": "agg", "pc_gamg_agg_nsmooths": 1, "pc_gamg_threshold": 0.02,
+                "mg_levels_ksp_type": "chebyshev", "mg_levels_pc_type": "jacobi",
+                "mg_levels_ksp_max_it": 2}
 
 
 @dataclasses.dataclass
@@ -73,15 +89,19 @@ class SolverOptions:
     max_newton_iterations: int = 30
     # inexact Newton (Krylov solvers only): the largest Krylov rtol (Eisenstat-Walker
     # below it). None: 1e-3 for lagged_lu (measured: fewest GMRES iterations for the
-    # same Newton count), 1e-2 for the AMG solvers.
+    # same Newton count) and al_gamg (measured: fewer inner iterations in total than
+    # with 1e-2, and no failed first iterate at kappa/mu = 1e4), 1e-2 for the AMG solvers.
     krylov_rtol_max: float | None = None
     krylov_rtol_min: float = 1e-10
-    krylov_max_it: int | None = None   # None: 40 for lagged_lu, 400 for the AMG
+    krylov_max_it: int | None = None   # None: 40 for lagged_lu/al_gamg, 400 for the AMG
     lagged_max_its: int = 15           # refactorise when GMRES needs more iterations,
     lagged_defer_ratio: float = 1e-2   # at the next iterate with |R| below this x |R_0|
     pc_rebuild_factor: float = 2.0     # rebuild the AMG when its iterations grow this much
     quadrature_degree: int = 2         # isochoric part (2 -> 2x2x2 Gauss)
     volumetric_quadrature_degree: int = 1   # 1: one point (no locking); 2: full (locks)
+    al_gamma: float = 10.0             # al_gamg: bulk modulus of the AMG operator / mu
+    al_theta: float = 2.0              # al_gamg: Schur diagonal, see fe_models.augmented
+    al_inner_max_it: int = 300         # al_gamg: iteration limit of one inner mixed solve
 
     def validate(self):
         if self.linear not in LINEAR_SOLVERS:
@@ -93,6 +113,14 @@ class SolverOptions:
                 raise FEInputError(f"solver.{name} must be a non-negative number, got {v!r}")
         if self.newton_rtol == 0 and self.newton_atol == 0:
             raise FEInputError("solver.newton_rtol and solver.newton_atol cannot both be 0")
+        for name in ("al_gamma", "al_theta"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                    and math.isfinite(v) and v > 0):
+                raise FEInputError(f"solver.{name} must be a positive number, got {v!r}")
+        n = self.al_inner_max_it
+        if not (isinstance(n, int) and not isinstance(n, bool) and n > 0):
+            raise FEInputError(f"solver.al_inner_max_it must be a positive integer, got {n!r}")
         n = self.max_newton_iterations
         if not (isinstance(n, int) and not isinstance(n, bool) and n > 0):
             raise FEInputError(f"solver.max_newton_iterations must be a positive integer, "
@@ -170,6 +198,8 @@ class PressurizedTube:
         self.coef.x.array.reshape(-1, nmax)[cd] = table[idx]
         cd1 = compat.cell_dofs(self.d1.function_space, 1)[:, 0]
         self.d1.x.array[cd1] = np.array([m.d1 for m in self.materials])[idx]
+        self._mu_q = np.zeros_like(self.d1.x.array)     # shear modulus, in D1's dof order
+        self._mu_q[cd1] = np.array([m.shear_modulus for m in self.materials])[idx]
         self.pressure = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
 
         # forms
@@ -187,6 +217,7 @@ class PressurizedTube:
         traction = self.pressure * J * ufl.inv(F).T * N
         residual = ufl.derivative(energy, u, v) + ufl.inner(traction, v) * ds(LUMEN)
         jacobian = ufl.derivative(residual, u, du)
+        self._ufl = {"du": du, "v": v, "F": F, "J": J, "dx_vol": dx_vol}
         self.R = compat.form(residual, JIT_OPTIONS)
         self.a = compat.form(jacobian, JIT_OPTIONS)
         unit_load = ufl.inner(N, v) * ds(LUMEN)          # |f_ext| per unit pressure
@@ -207,10 +238,11 @@ class PressurizedTube:
         self.linear = self._choose_linear()
         # blocked storage (3x3 per node pair) makes insertion and LU faster; the AMG
         # preconditioners want AIJ
-        self.A = compat.create_matrix(self.a, "aij" if self.linear in ("gamg", "hypre")
-                                      else "baij")
+        amg = self.linear in ("gamg", "hypre", "al_gamg")
+        self.A = compat.create_matrix(self.a, "aij" if amg else "baij")
         self.b = compat.create_vector(self.R)
         self.dx = self.b.duplicate()
+        self._al = None
         self._setup_ksp()
         # one record per Newton iteration (residual, Jacobian, linear solve)
         self.iteration_log = []
@@ -272,6 +304,17 @@ class PressurizedTube:
             lin = "lagged_lu" if self.num_dofs <= AUTO_DIRECT_DOFS else "gamg"
         return lin
 
+    def _make_al(self, prefix):
+        from .augmented import AugmentedLagrangianPC
+        g = self._ufl
+        return AugmentedLagrangianPC(
+            self.u, g["du"], g["v"], g["F"], g["J"], g["dx_vol"], self.d1.function_space,
+            self.bcs,
+            kappa=2.0 / self.d1.x.array, mu=self._mu_q, gamma=self.options.al_gamma,
+            theta=self.options.al_theta, near_nullspace=_rigid_body_modes(self.V),
+            prefix=prefix, amg_options=GAMG_OPTIONS,
+            inner_max_it=self.options.al_inner_max_it, jit_options=JIT_OPTIONS)
+
     def _setup_ksp(self):
         ksp = self.ksp = PETSc.KSP().create(self.comm)
         ksp.setOperators(self.A)
@@ -289,9 +332,11 @@ class PressurizedTube:
             ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
             o = self.options
             lagged = self.linear == "lagged_lu"
-            self._rtol_max = o.krylov_rtol_max or (1e-3 if lagged else 1e-2)
+            self._rtol_max = o.krylov_rtol_max or (
+                1e-3 if lagged or self.linear == "al_gamg" else 1e-2)
             ksp.setTolerances(rtol=self._rtol_max, atol=0.0,
-                              max_it=o.krylov_max_it or (40 if lagged else 400))
+                              max_it=o.krylov_max_it or (40 if lagged or self.linear == "al_gamg"
+                                                         else 400))
             opts = PETSc.Options()
             prefix = f"fe_models_{id(self)}_"
             ksp.setOptionsPrefix(prefix)
@@ -301,12 +346,14 @@ class PressurizedTube:
                 pc.setFactorSolverType("mumps")
             elif self.linear == "gamg":
                 pc.setType("gamg")
-                opts[f"{prefix}pc_gamg_type"] = "agg"
-                opts[f"{prefix}pc_gamg_agg_nsmooths"] = 1
-                opts[f"{prefix}pc_gamg_threshold"] = 0.02
-                opts[f"{prefix}mg_levels_ksp_type"] = "chebyshev"
-                opts[f"{prefix}mg_levels_pc_type"] = "jacobi"
-                opts[f"{prefix}mg_levels_ksp_max_it"] = 2
+                for k, v in GAMG_OPTIONS.items():
+                    opts[prefix + k] = v
+            elif self.linear == "al_gamg":
+                # the preconditioner is an inner Krylov solve: flexible GMRES outside
+                ksp.setType("fgmres")
+                self._al = self._make_al(prefix + "al_")
+                pc.setType(PETSc.PC.Type.PYTHON)
+                pc.setPythonContext(self._al)
             else:
                 pc.setType("hypre")
                 pc.setHYPREType("boomeramg")
@@ -321,6 +368,8 @@ class PressurizedTube:
         self._need_pc = True
         self._want_pc = False
         self._its_after_setup = None
+        self._rate_after_setup = None
+        self._inner_its = 0
 
     # ------------------------------------------------------------------ Newton
     def _residual(self):
@@ -343,9 +392,18 @@ class PressurizedTube:
             ksp.setTolerances(rtol=rtol)
             pc.setReusePreconditioner(not self._need_pc)
         setup = self._need_pc or self.linear == "mumps"
+        if self._al is not None:
+            # B (and the mixed operator) at the current state; A_gamma's AMG when asked
+            self._al.update(self.A, rebuild=self._need_pc)
+            self._al.inner_rtol = min(max(rtol, self.options.krylov_rtol_min), 0.1)
         ksp.solve(self.b, self.dx)
         its = ksp.getIterationNumber()
         reason = ksp.getConvergedReason()
+        self._inner_its = 0
+        if self._al is not None:
+            self._inner_its = self._al.inner_iterations
+            # the AMG's quality: inner iterations per decade of residual reduction
+            rate = self._inner_its / max(1.0, -math.log10(max(rtol, 1e-16)))
         if self.linear != "mumps":
             if self._need_pc:
                 self._its_after_setup = max(its, 1)
@@ -357,6 +415,12 @@ class PressurizedTube:
                     self._need_pc = True
                 elif its > limit:
                     self._want_pc = True
+            elif self._al is not None:
+                if setup:
+                    self._rate_after_setup = rate
+                limit = self.options.pc_rebuild_factor * self._rate_after_setup + 5
+                if reason < 0 or rate > limit:
+                    self._need_pc = True
             else:
                 limit = self.options.pc_rebuild_factor * self._its_after_setup + 5
                 if reason < 0 or its > limit:
@@ -374,6 +438,8 @@ class PressurizedTube:
             "jacobian_s": sum(r["jacobian_s"] for r in log),
             "linear_solve_s": sum(r["solve_s"] for r in log),
             "krylov_iterations": sum(r["krylov_iterations"] for r in log),
+            # al_gamg: GMRES iterations of the inner mixed solves (one V-cycle each)
+            "inner_krylov_iterations": sum(r.get("inner_krylov_iterations", 0) for r in log),
             "preconditioner_setups": len(setups),
             "solve_with_setup_s": sum(r["solve_s"] for r in setups),
             "solve_reusing_s": sum(r["solve_s"] for r in reuse),
@@ -420,6 +486,7 @@ class PressurizedTube:
             t3 = time.perf_counter()
             self.iteration_log.append({"residual_s": t1 - t0, "jacobian_s": t2 - t1,
                                        "solve_s": t3 - t2, "krylov_iterations": its,
+                                       "inner_krylov_iterations": self._inner_its,
                                        "pc_setup": bool(setup), "residual": r})
             if reason < 0 and self.linear == "mumps":
                 raise _NewtonFailure(f"linear solver failed (reason {reason})")

@@ -164,6 +164,8 @@ def run_case(size, ranks, ends="fixed", linear="auto", load_steps=5, pressure_kp
         "dofs": fe["dofs"], "cells": fe["cells"], "linear_solver": fe["linear_solver"],
         "newton_iterations": fe["newton_iterations"], "cutbacks": fe["cutbacks"],
         "krylov_iterations": t["krylov_iterations"],
+        # al_gamg: iterations of the inner mixed solves (one AMG V-cycle each)
+        "inner_krylov_iterations": t.get("inner_krylov_iterations", 0),
         "factorizations": t["preconditioner_setups"],
         "s_per_newton_iteration": fe["solve_s"] / max(fe["newton_iterations"], 1),
         "residual_s_per_iteration": t["residual_s"] / n,

@@ -70,6 +70,7 @@ FE_VARIANTS = {
     "mumps": ("mumps", {}),
     "gamg": ("gamg", {}),
     "hypre": ("hypre", {}),
+    "al_gamg": ("al_gamg", {}),
     "lagged_lu_metis": ("lagged_lu", {"mat_mumps_icntl_7": 5}),
     "lagged_lu_pord": ("lagged_lu", {"mat_mumps_icntl_7": 4}),
     "lagged_lu_blr": ("lagged_lu", {"mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": 1e-4}),
@@ -274,6 +275,7 @@ def fe_sizes(quick, max_dofs):
 
 def fe_row(r, load):
     keep = ("mesh", "dofs", "linear_solver", "newton_iterations", "cutbacks", "krylov_iterations",
+            "inner_krylov_iterations",
             "factorizations", "assembly_s_per_iteration", "solve_reusing_s_per_iteration",
             "krylov_its_per_reusing_solve", "factorization_s", "pressurisation_solve_s",
             "process_wall_s", "run_wall_s", "cpu_s_per_rank", "peak_rss_gib_per_rank",
@@ -309,7 +311,8 @@ def bench_fe(sizes, linear="auto", petsc=None, first_step=False, timeout=None, l
         rows.append(fe_row(r, load))
         x = rows[-1]
         log(f"  {name:13s} dofs={x['dofs']:7d} {x['time_s']:8.4f} s/it ({x['newton_iterations']} its, "
-            f"{x['krylov_iterations']} krylov, {x['factorizations']} setups, asm "
+            f"{x['krylov_iterations']} krylov, {x.get('inner_krylov_iterations') or 0} inner, "
+            f"{x['factorizations']} setups, asm "
             f"{x['assembly_s_per_iteration']:.3f})  load {load[0]:.2f}")
     return rows, failures
 
@@ -377,8 +380,10 @@ def markdown(res, study=None):
             at64 = next((r["time_s"] for r in rows if r["dofs"] == 63936), None)
             note = "; ".join(x["mesh"] + ": " + x["error"].splitlines()[-1][:80] for x in v["failures"])
             if rows:
+                inner = rows[-1].get("inner_krylov_iterations")
                 note = (f"{rows[-1]['newton_iterations']} Newton its, {rows[-1]['krylov_iterations']} "
-                        f"Krylov its at {rows[-1]['dofs']:,} dofs" + ("; " + note if note else ""))
+                        f"Krylov its" + (f" ({inner} inner)" if inner else "") +
+                        f" at {rows[-1]['dofs']:,} dofs" + ("; " + note if note else ""))
             p = f.get("exponent") if f else None
             up = f.get("exponent_upper_half") if f else None
             lc = (v.get("fit_load_corrected") or {}).get("exponent")
