@@ -34,8 +34,12 @@ B or B^T. The u-part of the inner solution is the preconditioned vector; the out
 checks the true residual of K, so the linear solve is of the exact Jacobian whatever the
 inner accuracy.
 
-Measured limits (kappa/mu = 1000, gamma = 10 mu, theta = 2, Jacobian of the first load
-step of the default scene): the inner solve needs 26 / 50 / 33 iterations to reduce the
+Measured (results/benchmarks_fe_al.json: first load step of the default scene, fixed
+ends, kappa/mu = 1000, gamma = 10 mu, theta = 2, 4,320 ... 257,712 dofs): 37, 49, 68, 85,
+120, 130 inner iterations per Newton iteration, 0.17 ... 53 s per Newton iteration, fitted
+exponent 1.41 (lagged_lu in the same run: 1.42, 0.045 ... 15 s, i.e. 3.5-7x faster), peak
+memory 1.65 GiB against lagged_lu's 6.3 GiB at 257,712 dofs; same inner radius to 1e-12 mm.
+Why the iterations grow (same Jacobians): the inner solve needs 26 / 50 / 33 iterations to reduce the
 residual of K by 1e-3 at 4,320 / 28,224 / 63,936 dofs, 15 / 30 / 20 even with an exact LU
 of A_gamma, i.e. the diagonal Schur complement is the main limit. The spectrum of
 S^-1 (I + D B A^-1 B^T) (dense, 2,304 cells) lies mostly in [0.26, 0.55] with ~1 % of
