@@ -40,8 +40,9 @@ ends, kappa/mu = 1000, gamma = 10 mu, theta = 2, 4,320 ... 257,712 dofs): 37, 49
 exponent 1.41 (lagged_lu in the same run: 1.42, 0.045 ... 15 s, i.e. 3.5-7x faster), peak
 memory 1.65 GiB against lagged_lu's 6.3 GiB at 257,712 dofs; same inner radius to 1e-12 mm.
 Why the iterations grow (converged first-step Jacobian): the inner solve needs 26 / 50 /
-33 iterations to reduce the residual of K by 1e-3 at 4,320 / 28,224 / 63,936 dofs, 15 / 30 / 20 even with an exact LU
-of A_gamma, i.e. the diagonal Schur complement is the main limit. The spectrum of
+33 iterations to reduce the residual of K by 1e-3 at 4,320 / 28,224 / 63,936 dofs, and
+15 / 30 / 20 even with an exact LU of A_gamma, i.e. the diagonal Schur complement is the
+main limit. The spectrum of
 S^-1 (I + D B A^-1 B^T) (dense, 2,304 cells) lies mostly in [0.26, 0.55] with ~1 % of
 the eigenvalues below 0.1 (down to 0.013): the near-checkerboard pressure modes of Q1-P0
 (B^T p ~ 0), whose number grows with the mesh. A sparse I + D B diag(A)^-1 B^T or a
