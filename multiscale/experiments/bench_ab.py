@@ -25,7 +25,10 @@ pairs across blocks from both sides) against forces_nl_fast on the same state, b
 integrators' fused sums; (g) the FIRE step alone: fused single pass (ik.fire_step, used when
 the step cap is provably inactive) vs update + move; "force + step" = kernel with sums + one
 step, without neighbour-list rebuilds (rebuilds are reported separately); how many of the 30
-FIRE iterations took the fused path. CPU times (time.process_time, all threads) are given
+FIRE iterations took the fused path; (h) the traversal floor: forces_nl_fast's loop with
+the bond arithmetic removed (same loads, non-bonded rows, sums and stores; a diagnostic
+kernel defined here), i.e. what the loop costs before any force is computed, and the
+contact kernel on one thread (two-thread speed-up). CPU times (time.process_time, all threads) are given
 next to wall times: the 2 cores are shared with other engineers, load averages at start and
 end are recorded.
 """
@@ -43,6 +46,7 @@ import ab_models as ab
 from ab_models import integrate_kernels as ik
 from ab_models._atomic import write_text_atomic
 from ab_models.dynamics import neighbour_list
+from ab_models.kernels import FASTMATH, NCHUNK, _agent_stats, _repulsion_row, _store_part
 
 _NO_Q = np.zeros((1, 10))  # the kernel benchmarks run without the volumetric term (ab_models.volumetric)
 
@@ -112,8 +116,48 @@ def _timed(fn, n):
     return float(np.median(wall)), float(np.median(cpu))
 
 
+@numba.njit(parallel=True, fastmath=FASTMATH)
+def _traversal_floor(pos, rad, ptr, nbr, bptr, uniform, b, v, mobile, x0, out, part):
+    """forces_nl_fast's traversal with the bond arithmetic removed (w = 1 per bond entry;
+    same neighbour loads, non-bonded Hertz rows, per-agent sums and stores): the time that
+    loop takes before any force is computed. Benchmark-only diagnostic, not a force."""
+    m = pos.shape[0]
+    size = (m + NCHUNK - 1) // NCHUNK
+    s0 = 2.0 * rad[0]
+    reff0 = 0.25 * s0
+    for c in numba.prange(NCHUNK):
+        p_fv = 0.0
+        p_ff = 0.0
+        p_vv = 0.0
+        p_fm = 0.0
+        p_dx = 0.0
+        p_vm = 0.0
+        for i in range(c * size, min(m, (c + 1) * size)):
+            xi = pos[i, 0]
+            yi = pos[i, 1]
+            zi = pos[i, 2]
+            e0 = ptr[i]
+            nb = bptr[i + 1] - bptr[i]
+            fx = 0.0
+            fy = 0.0
+            fz = 0.0
+            for e in range(e0, e0 + nb):
+                j = nbr[e]
+                fx += pos[j, 0] - xi
+                fy += pos[j, 1] - yi
+                fz += pos[j, 2] - zi
+            fx, fy, fz = _repulsion_row(e0 + nb, ptr[i + 1], xi, yi, zi, rad[i], pos, rad, nbr, uniform, s0, reff0, b,
+                                        fx, fy, fz)
+            out[i, 0] = fx
+            out[i, 1] = fy
+            out[i, 2] = fz
+            p_fv, p_ff, p_vv, p_fm, p_dx, p_vm = _agent_stats(i, fx, fy, fz, xi, yi, zi, v, mobile, x0,
+                                                             p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
+        _store_part(part, c, p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
+
+
 def bench_half_and_step(tissue, field):
-    """(f), (g) of the module docstring, on the current state (interleaved runs)."""
+    """(f), (g), (h) of the module docstring, on the current state (interleaved runs)."""
     from ab_models import kernels
     from ab_models.neighbours import split_neighbour_list
     nl = neighbour_list(tissue)
@@ -166,10 +210,22 @@ def bench_half_and_step(tissue, field):
     def step_two_pass():
         vmax2 = ik.fire_update(x, vv, f1, mob, 0.0, 0.1, 0.0, False)
         ik.fire_move(x, vv, mob, 0.0, 1.0)
-    for fn in (full, halfk, step_fused, step_two_pass, full_initial, vol_terms, full_vol):
+    f4 = np.empty((m, 3))
+
+    def floor():
+        _traversal_floor(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, True, field.B, v, mob,
+                         nl.x0, f4, part)
+
+    def full_one_thread():
+        numba.set_num_threads(1)
+        try:
+            full()
+        finally:
+            numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    for fn in (full, halfk, step_fused, step_two_pass, full_initial, vol_terms, full_vol, floor, full_one_thread):
         fn()
     variants = {"full": full, "half": halfk, "fused": step_fused, "two": step_two_pass, "initial": full_initial,
-                "vol_terms": vol_terms, "vol": full_vol}
+                "vol_terms": vol_terms, "vol": full_vol, "floor": floor, "one_thread": full_one_thread}
     res = {k: [] for k in variants}
     for _ in range(3):  # interleaved blocks: the same load for every variant
         for k, fn in variants.items():
@@ -188,6 +244,10 @@ def bench_half_and_step(tissue, field):
             "force_plus_step_s (nl_fast kernel with sums + fused step, no rebuild)": med["full"][0] + med["fused"][0],
             "force_plus_step_cpu_s": med["full"][1] + med["fused"][1],
             "nl_fast_rest_kernel_initial_rest_odd_s": med["initial"][0],
+            "traversal_floor_s (nl_fast loop with sums, bond arithmetic removed)": med["floor"][0],
+            "traversal_floor_plus_step_directed_entries_per_s": e / (med["floor"][0] + med["fused"][0]),
+            "nl_fast_kernel_with_sums_one_thread_s": med["one_thread"][0],
+            "nl_fast_two_thread_speedup": med["one_thread"][0] / med["full"][0],
             "volumetric_terms_pass_s": med["vol_terms"][0],
             "nl_fast_rest_kernel_initial_rest_odd_volumetric_s": med["vol"][0],
             "shipped_model_force_plus_step_s (volumetric pass + kernel + fused step)":
