@@ -331,12 +331,11 @@ class PressurizedTube:
             ksp.setPCSide(PETSc.PC.Side.RIGHT)
             ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
             o = self.options
-            lagged = self.linear == "lagged_lu"
-            self._rtol_max = o.krylov_rtol_max or (
-                1e-3 if lagged or self.linear == "al_gamg" else 1e-2)
+            # lagged_lu and al_gamg: few, expensive Krylov iterations (see SolverOptions)
+            few = self.linear in ("lagged_lu", "al_gamg")
+            self._rtol_max = o.krylov_rtol_max or (1e-3 if few else 1e-2)
             ksp.setTolerances(rtol=self._rtol_max, atol=0.0,
-                              max_it=o.krylov_max_it or (40 if lagged or self.linear == "al_gamg"
-                                                         else 400))
+                              max_it=o.krylov_max_it or (40 if few else 400))
             opts = PETSc.Options()
             prefix = f"fe_models_{id(self)}_"
             ksp.setOptionsPrefix(prefix)
