@@ -100,9 +100,9 @@ class AugmentedLagrangianPC:
         dJ_v = J * ufl.inner(ufl.inv(F).T, ufl.grad(v))
         d2J = ufl.derivative(dJ_v, u, du)        # second variation of J
         # M: Hessian of (kappa - gamma)/2 (J - 1)^2 on the one-point rule; A_gamma = K - M
-        # is formed by matrix algebra: with dolfinx 0.5 / FFCx one form "jacobian - m"
-        # assembled a different isochoric part (~7 % off in a diagonal entry, measured)
-        # than the jacobian form and m assembled separately (whose sum is exact, checked)
+        # is formed by matrix algebra (K is assembled anyway). One form "jacobian - m"
+        # assembles the same matrix to round-off (tests/test_fe_forms.py; a session-4
+        # suspicion of a mixed-quadrature-degree error did not reproduce)
         self.m_form = compat.form(self.kappa_minus_gamma * (dJ_du * dJ_v + (J - 1.0) * d2J)
                                   * dx_vol, jit_options)
         self.b_form = compat.form(q * dJ_du * dx_vol, jit_options)
