@@ -6,14 +6,16 @@
 Runs, back to back, each as its own `multiscale run` process (so each pays its own start-up
 and JIT cache load): the default scene (full vessel, ends fixed, seed 0), the quarter scene
 (seed 0), the slab scene; with --noise also both at seed 1 (realisation noise of the
-seeding); with --free the full and quarter vessels with free ends. os.getloadavg() is
+seeding; and the slab at seed 1); with --free the full and quarter vessels with free ends. os.getloadavg() is
 recorded before and after every run (2 shared cores: wall times are noisy).
 
 Figures (written to RESULTS/quarter_vs_full.json and .md):
 * quarter vs full: `compare_bins` with the full vessel as reference, AB bins against AB
   bins and FE against FE, per component (robust inaccuracy = mean |diff| / mean |ref|, %);
   radii FE/AB inner/outer differences (mm); wall-time ratio.
-* noise: full seed 0 vs full seed 1 (and quarter seed 0 vs 1), the same measures.
+* noise: full seed 0 vs full seed 1 (and quarter seed 0 vs 1), the same measures; for the
+  slab: slab seed 1 vs slab seed 0, and full seed 1 vs full seed 0 on the two mid-length
+  x-bins only (the slab comparison's own noise floor: two x-bins average fewer agents).
 * slab vs default-fixed: the slab's two x-bins against the two bins of the long tube
   around mid-length (same r bins), radii, wall-time ratio.
 """
@@ -90,15 +92,17 @@ def _radii(s):
             "ab_inner": s["ab"]["inner_radius_mm"], "ab_outer": s["ab"]["outer_radius_mm"]}
 
 
-def compare(ref: dict, test: dict, x_select=None) -> dict:
+def compare(ref: dict, test: dict, x_select=None, x_select_test=None) -> dict:
     """test against ref: per component the compare_bins figures for AB vs AB and FE vs FE,
     radii differences (mm), wall-time ratio. x_select: (ref x-bin indices) to compare with
-    all of test's x-bins (slab)."""
+    all of test's x-bins (slab), or with test's x_select_test bins."""
     from multiscale.binning import compare_bins
     xr, rr, fer, abr, fcr, acr = read_bins(ref["bins"])
     xt, rt, fet, abt, fct, act = read_bins(test["bins"])
     if x_select is not None:
         fer, abr, fcr, acr = fer[x_select], abr[x_select], fcr[x_select], acr[x_select]
+    if x_select_test is not None:
+        fet, abt, fct, act = fet[x_select_test], abt[x_select_test], fct[x_select_test], act[x_select_test]
     if fer.shape != fet.shape or not np.allclose(rr, rt, atol=2e-4):
         raise SystemExit(f"bins differ: {fer.shape} vs {fet.shape}, r {rr} vs {rt}")
     out = {"ab": compare_bins(abr, abt, acr, act), "fe": compare_bins(fer, fet, fcr, fct)}
@@ -153,7 +157,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=Path("out/quarter_vs_full"))
     p.add_argument("--results", type=Path, default=Path("results"))
     p.add_argument("--free", action="store_true", help="also full and quarter with free ends")
-    p.add_argument("--noise", action="store_true", help="also full and quarter at seed 1")
+    p.add_argument("--noise", action="store_true", help="also full, quarter and slab at seed 1")
     p.add_argument("--reuse", action="store_true", help="reuse finished runs in --out")
     p.add_argument("--only", default="", help="comma-separated run labels to keep from the plan")
     p.add_argument("--set", dest="overrides", action="append", default=[],
@@ -164,7 +168,8 @@ def main(argv=None) -> int:
     plan = [("full_fixed_s0", "default", o), ("quarter_fixed_s0", "quarter", o), ("slab_s0", "slab", o)]
     if args.noise:
         plan += [("full_fixed_s1", "default", o + ["agents.seed=1"]),
-                 ("quarter_fixed_s1", "quarter", o + ["agents.seed=1"])]
+                 ("quarter_fixed_s1", "quarter", o + ["agents.seed=1"]),
+                 ("slab_s1", "slab", o + ["agents.seed=1"])]
     if args.free:
         plan += [("full_free_s0", "default", o + ["loading.ends='free'"]),
                  ("quarter_free_s0", "quarter", o + ["loading.ends='free'"])]
@@ -176,15 +181,22 @@ def main(argv=None) -> int:
              ("slab vs full at mid-length, ends fixed", "full_fixed_s0", "slab_s0"),
              ("noise: full seed 1 vs full seed 0", "full_fixed_s0", "full_fixed_s1"),
              ("noise: quarter seed 1 vs quarter seed 0", "quarter_fixed_s0", "quarter_fixed_s1"),
+             ("noise: slab seed 1 vs slab seed 0", "slab_s0", "slab_s1"),
+             ("noise: full seed 1 vs full seed 0 at mid-length", "full_fixed_s0", "full_fixed_s1"),
+             ("slab seed 1 vs full seed 0 at mid-length", "full_fixed_s0", "slab_s1"),
              ("quarter seed 1 vs full seed 0", "full_fixed_s0", "quarter_fixed_s1"),
              ("quarter vs full, ends free", "full_free_s0", "quarter_free_s0")]
     comps = {}
     for name, ref, test in pairs:
         if ref not in runs or test not in runs:
             continue  # a run left out of the plan (--only)
-        if test == "slab_s0":
+        if test.startswith("slab") and not ref.startswith("slab"):
             mid = _mid_bins(runs[ref]["bins"])
             comps[name] = compare(runs[ref], runs[test], mid)
+            comps[name]["ref_x_bins"] = mid
+        elif name.endswith("at mid-length"):
+            mid = _mid_bins(runs[ref]["bins"])
+            comps[name] = compare(runs[ref], runs[test], mid, mid)
             comps[name]["ref_x_bins"] = mid
         else:
             comps[name] = compare(runs[ref], runs[test])
