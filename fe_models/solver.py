@@ -35,7 +35,18 @@ Linear solvers (``linear``):
   AMG is reused across Newton iterations and load steps (rebuilt when the inner
   iterations per decade of residual reduction grow by ``pc_rebuild_factor`` or a solve
   fails), B is re-assembled at every Newton iteration.
-* ``auto``: ``lagged_lu`` up to ``AUTO_DIRECT_DOFS`` dofs, ``gamg`` beyond.
+* ``gmg``: GMRES with a geometric multigrid V-cycle (``multigrid``) on the structured
+  tube's vertex grid: coarse levels by halving the cell counts, trilinear index-space
+  prolongation, Galerkin coarse operators, smoothed by overlapping blocks of 3x3x3
+  vertices (81 dofs, enough to hold locally volume-preserving fields) with two Chebyshev
+  steps, MUMPS LU on the coarsest level. Its iteration count does not grow with the mesh
+  at kappa/mu = 1000 (cost per Newton iteration ~ dofs^1.05 over 28k-121k dofs), but it
+  grows with kappa (coarse-grid locking) and it is 3-5x slower than ``lagged_lu`` up to
+  121k dofs (``multigrid``). Serial, ``tube_mesh`` meshes only; reused and rebuilt like
+  ``gamg``.
+* ``auto``: ``lagged_lu`` up to ``AUTO_DIRECT_DOFS`` dofs; beyond, ``gmg`` for a serial
+  ``tube_mesh`` mesh (its cost per Newton iteration grows as dofs^1.1-1.2, LU's as
+  dofs^1.35-1.4; measured crossover beyond 10^6 dofs), else ``gamg``.
 
 Krylov tolerances follow Eisenstat-Walker (inexact Newton) below ``krylov_rtol_max`` and
 are never tighter than the Newton tolerance needs.
@@ -67,7 +78,7 @@ from .errors import ConvergenceError, FEInputError
 from .material import cauchy_stress, isochoric_energy, kinematics, volumetric_energy
 from .mesh import END_X0, END_X1, LUMEN
 
-LINEAR_SOLVERS = ("auto", "mumps", "lagged_lu", "gamg", "hypre", "al_gamg")
+LINEAR_SOLVERS = ("auto", "mumps", "lagged_lu", "gamg", "hypre", "al_gamg", "gmg")
 AUTO_DIRECT_DOFS = 1_500_000   # beyond this the LU's memory (~2 GB per 250k dofs) grows
 _DEBUG = bool(os.environ.get("FE_MODELS_DEBUG"))
 ENDS = ("fixed", "free")
@@ -79,6 +90,16 @@ JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2", "-ffast-math"]}
 GAMG_OPTIONS = {"pc_gamg_type": "agg", "pc_gamg_agg_nsmooths": 1, "pc_gamg_threshold": 0.02,
                 "mg_levels_ksp_type": "chebyshev", "mg_levels_pc_type": "jacobi",
                 "mg_levels_ksp_max_it": 2}
+
+
+def _is_tube_mesh(femesh) -> bool:
+    """True for a mesh made by ``fe_models.mesh.tube_mesh`` (what ``gmg`` needs)."""
+    from .multigrid import tube_shape
+    try:
+        tube_shape(femesh)
+    except FEInputError:
+        return False
+    return True
 
 
 @dataclasses.dataclass
@@ -102,6 +123,8 @@ class SolverOptions:
     al_gamma: float = 10.0             # al_gamg: bulk modulus of the AMG operator / mu
     al_theta: float = 2.0              # al_gamg: Schur diagonal, see fe_models.augmented
     al_inner_max_it: int = 300         # al_gamg: iteration limit of one inner mixed solve
+    gmg_smoother: str = "chebyshev"    # gmg: "chebyshev", "multiplicative" or "pbjacobi"
+    gmg_coarse_dofs: int = 3000        # gmg: coarsen until a level has at most this many dofs
 
     def validate(self):
         if self.linear not in LINEAR_SOLVERS:
@@ -118,6 +141,13 @@ class SolverOptions:
             if not (isinstance(v, (int, float)) and not isinstance(v, bool)
                     and math.isfinite(v) and v > 0):
                 raise FEInputError(f"solver.{name} must be a positive number, got {v!r}")
+        from .multigrid import TubeMultigrid
+        if self.gmg_smoother not in TubeMultigrid.SMOOTHERS:
+            raise FEInputError(f"solver.gmg_smoother must be one of {TubeMultigrid.SMOOTHERS}, "
+                               f"got {self.gmg_smoother!r}")
+        n = self.gmg_coarse_dofs
+        if not (isinstance(n, int) and not isinstance(n, bool) and n > 0):
+            raise FEInputError(f"solver.gmg_coarse_dofs must be a positive integer, got {n!r}")
         n = self.al_inner_max_it
         if not (isinstance(n, int) and not isinstance(n, bool) and n > 0):
             raise FEInputError(f"solver.al_inner_max_it must be a positive integer, got {n!r}")
@@ -179,6 +209,12 @@ class PressurizedTube:
         self.comm = mesh.comm
         self.ends = ends
         self.options = (options or SolverOptions()).validate()
+        if self.options.linear == "gmg":
+            from .multigrid import tube_shape
+            tube_shape(femesh)                 # FEInputError for a mesh that is not a tube_mesh
+            if self.comm.size > 1:
+                raise FEInputError(f"solver.linear = 'gmg' runs on one MPI rank, got "
+                                   f"{self.comm.size}")
         self.materials = list(materials)
         V = self.V = compat.vector_space(mesh, 1)
         self.u = dolfinx.fem.Function(V, name="displacement")
@@ -238,11 +274,12 @@ class PressurizedTube:
         self.linear = self._choose_linear()
         # blocked storage (3x3 per node pair) makes insertion and LU faster; the AMG
         # preconditioners want AIJ
-        amg = self.linear in ("gamg", "hypre", "al_gamg")
+        amg = self.linear in ("gamg", "hypre", "al_gamg", "gmg")
         self.A = compat.create_matrix(self.a, "aij" if amg else "baij")
         self.b = compat.create_vector(self.R)
         self.dx = self.b.duplicate()
         self._al = None
+        self._gmg = None
         self._setup_ksp()
         # one record per Newton iteration (residual, Jacobian, linear solve)
         self.iteration_log = []
@@ -301,7 +338,10 @@ class PressurizedTube:
     def _choose_linear(self):
         lin = self.options.linear
         if lin == "auto":
-            lin = "lagged_lu" if self.num_dofs <= AUTO_DIRECT_DOFS else "gamg"
+            if self.num_dofs <= AUTO_DIRECT_DOFS:
+                lin = "lagged_lu"
+            else:   # gmg where it applies: its iteration count does not grow with the mesh
+                lin = "gmg" if self.comm.size == 1 and _is_tube_mesh(self.femesh) else "gamg"
         return lin
 
     def _make_al(self, prefix):
@@ -314,6 +354,19 @@ class PressurizedTube:
             theta=self.options.al_theta, near_nullspace=_rigid_body_modes(self.V),
             prefix=prefix, amg_options=GAMG_OPTIONS,
             inner_max_it=self.options.al_inner_max_it, jit_options=JIT_OPTIONS)
+
+    def _make_gmg(self):
+        from .multigrid import TubeMultigrid, tube_shape
+        nr, nt, nx, _ = tube_shape(self.femesh)
+        n_owned = self.V.dofmap.index_map.size_local
+        constrained = np.zeros(3 * n_owned, dtype=bool)
+        for bc in self.bcs:
+            dofs = bc.dof_indices()[0]
+            constrained[dofs[dofs < 3 * n_owned]] = True
+        return TubeMultigrid(self.V.tabulate_dof_coordinates()[:n_owned], constrained,
+                             (nr, nt, nx), self.femesh.geometry, self.femesh.tol,
+                             coarse_dofs=self.options.gmg_coarse_dofs,
+                             smoother=self.options.gmg_smoother)
 
     def _setup_ksp(self):
         ksp = self.ksp = PETSc.KSP().create(self.comm)
@@ -347,6 +400,9 @@ class PressurizedTube:
                 pc.setType("gamg")
                 for k, v in GAMG_OPTIONS.items():
                     opts[prefix + k] = v
+            elif self.linear == "gmg":
+                self._gmg = self._make_gmg()
+                self._gmg.configure(pc, prefix)
             elif self.linear == "al_gamg":
                 # the preconditioner is an inner Krylov solve: flexible GMRES outside
                 ksp.setType("fgmres")

@@ -52,7 +52,7 @@ def _int_range(lo, hi):
 _LAYER_KEYS = {"name", "outer_radius_mm", "calibration", "coefficients_mpa", "bulk_shear_ratio"}
 _ENDS = _choice("fixed", "free")
 _SECTOR = _choice("full", "quarter")
-_LINEAR = _choice("auto", "lagged_lu", "mumps", "gamg", "hypre", "al_gamg")
+_LINEAR = _choice("auto", "lagged_lu", "mumps", "gamg", "hypre", "al_gamg", "gmg")
 _SEEDING = _choice("per_cell", "global")
 _COMPRESSION = _choice("none", "odd")
 _REST = _choice("contact", "initial")
@@ -107,10 +107,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "solver": {
         "linear": Key("auto", str, "-", "Linear solver: 'auto' (lagged_lu below 1.5M dofs, else "
-                      "gamg), 'lagged_lu' (GMRES preconditioned by a reused MUMPS LU), 'mumps' "
-                      "(fresh LU each iteration), 'gamg' / 'hypre' (GMRES + AMG), 'al_gamg' (FGMRES + "
-                      "augmented-Lagrangian AMG: 3.5-7x slower than lagged_lu, 3.8x less memory at "
-                      "257k dofs; results/benchmarks_fe_al.md).", *_LINEAR),
+                      "gmg on a structured tube, gamg otherwise), 'lagged_lu' (GMRES preconditioned by "
+                      "a reused MUMPS LU), 'mumps' (fresh LU each iteration), 'gamg' / 'hypre' (GMRES + "
+                      "AMG), 'al_gamg' (FGMRES + augmented-Lagrangian AMG: 3.5-7x slower than lagged_lu, "
+                      "3.8x less memory at 257k dofs; results/benchmarks_fe_al.md), 'gmg' (GMRES + "
+                      "geometric multigrid on the structured tube: cost ~ dofs^1.1-1.2, 3-5x slower than "
+                      "lagged_lu below 258k dofs; results/benchmarks_fe_gmg.md).", *_LINEAR),
         "newton_rtol": Key(1e-9, float, "-", "Newton relative residual tolerance.", _positive, "> 0"),
         "newton_atol": Key(1e-12, float, "N", "Newton absolute residual tolerance.", _positive, "> 0"),
         "max_newton_iterations": Key(30, int, "-", "Newton iterations per step before cutback.",

@@ -18,7 +18,7 @@ Stages (time of one call; size; rate = size / time):
 * interpolation  TrilinearInterpolation.apply: W times one load step's nodal displacement;
 * fe_newton      seconds per Newton iteration of the default FE pressurisation
                  (fe_models.run_pressurization in a subprocess, bench_fe.run_case: 5 load
-                 steps, kappa/mu = 1000, fixed ends, solver.linear "auto") on tube meshes of
+                 steps, kappa/mu = 1000, fixed ends, solver.linear "auto" or --fe-linear) on tube meshes of
                  4.3e3 ... 2.6e5 dofs: the whole solve time / Newton iterations, i.e. incl.
                  the amortised factorisations; its parts are reported and fitted too.
 
@@ -71,6 +71,7 @@ FE_VARIANTS = {
     "gamg": ("gamg", {}),
     "hypre": ("hypre", {}),
     "al_gamg": ("al_gamg", {}),
+    "gmg": ("gmg", {}),
     "lagged_lu_metis": ("lagged_lu", {"mat_mumps_icntl_7": 5}),
     "lagged_lu_pord": ("lagged_lu", {"mat_mumps_icntl_7": 4}),
     "lagged_lu_blr": ("lagged_lu", {"mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": 1e-4}),
@@ -468,6 +469,8 @@ def parse_args(argv):
     ap.add_argument("--fe-solvers", default="",
                     help=f"solver study, comma list of {', '.join(FE_VARIANTS)}; "
                          "name@N limits that variant to N dofs")
+    ap.add_argument("--fe-linear", default="auto",
+                    help="solver.linear of the fe_newton stage (auto, lagged_lu, gmg, ...)")
     ap.add_argument("--fe-timeout", type=float, default=400.0,
                     help="seconds per FE case of the solver study; larger sizes are skipped after")
     ap.add_argument("--study", default=None,
@@ -481,6 +484,8 @@ def parse_args(argv):
     variants = [s.strip() for s in a.fe_solvers.split(",") if s.strip()]
     variants = [(v.split("@")[0], int(v.split("@")[1]) if "@" in v else None) for v in variants]
     bad += [v for v, _ in variants if v not in FE_VARIANTS]
+    if a.fe_linear not in {lin for lin, _ in FE_VARIANTS.values()} | {"auto"}:
+        bad.append(f"--fe-linear {a.fe_linear}")
     if bad:
         ap.error(f"unknown stage or solver variant: {', '.join(bad)}")
     a.fe_solvers = variants
@@ -549,13 +554,14 @@ def main(argv=None):
         print(f"fe_newton on meshes {sizes}", flush=True)
         if not a.quick:                                 # fill the FFCx JIT cache (the timed
             bench_fe(sizes[:1], log=lambda *_: None)   # solve excludes form compilation anyway)
-        rows, failures = bench_fe(sizes)
+        rows, failures = bench_fe(sizes, a.fe_linear)
         parts = {k: fits(rows, "dofs", k) for k in ("assembly_s_per_iteration",
                                                     "solve_reusing_s_per_iteration", "factorization_s",
                                                     "time_s_load_corrected")}
         res["stages"]["fe_newton"] = {
             "size": "dofs", "measure": "full default pressurisation (5 load steps, fixed ends), "
-            "solve time / Newton iterations, solver.linear auto", "rows": rows, "failures": failures,
+            f"solve time / Newton iterations, solver.linear {a.fe_linear}", "linear": a.fe_linear,
+            "rows": rows, "failures": failures,
             "fit": fits(rows, "dofs", "time_s"), "parts_fit": parts}
     study = None
     if a.fe_solvers:
