@@ -17,4 +17,4 @@ test: setup
 	$(PY) -m pytest -q
 
 bench: setup
-	$(PY) -m multiscale.experiments.benchmarks
+	$(PY) -m multiscale.experiments.benchmarks --fe-linear auto,gmg

@@ -325,7 +325,7 @@ def summarise(res):
         f = st.get("fit")
         if not f or f.get("exponent") is None:
             continue
-        kind = "fe" if stage == "fe_newton" else "agents"
+        kind = "fe" if stage.startswith("fe_newton") else "agents"
         rows = st["rows"]
         summ.append({"stage": stage, "size": "dofs" if kind == "fe" else "agents",
                      "sizes": f["size_range"], "points": f["points"], "exponent": f["exponent"],
@@ -358,9 +358,10 @@ def markdown(res, study=None):
         L.append(f"| {s['stage']} | {s['size']} | {s['sizes'][0]:,}–{s['sizes'][1]:,} | {s['points']} | "
                  f"{s['exponent']:.2f} | {'' if up is None else f'{up:.2f}'} | <= {s['target']} | "
                  f"{'yes' if s['met'] else '**no**'} | {s['time_at_largest_s']:.4g} s |")
-    fe = res["stages"].get("fe_newton")
-    if fe and fe.get("parts_fit"):
-        L += ["", "FE Newton iteration, parts (default solver "
+    for name, fe in res["stages"].items():
+        if not name.startswith("fe_newton") or not fe.get("parts_fit") or not fe.get("rows"):
+            continue
+        L += ["", f"FE Newton iteration ({name}), parts (solver "
               f"`{fe['rows'][-1]['linear_solver']}`): " + ", ".join(
                   f"{k} p = {v['exponent']:.2f}" for k, v in fe["parts_fit"].items()
                   if v and v.get("exponent") is not None)]
@@ -439,6 +440,10 @@ def plot(res, path, study=None):
                 pf = fe["parts_fit"].get(key) or {}
                 ax.loglog(*zip(*pts), "s:", ms=4,
                           label=f"  {lab} (p = {pf.get('exponent', float('nan')):.2f})")
+        for name, st in res["stages"].items():
+            if name.startswith("fe_newton_") and st.get("rows") and st["fit"].get("exponent") is not None:
+                ax.loglog([r["dofs"] for r in st["rows"]], [r["time_s"] for r in st["rows"]], "o-", lw=2,
+                          label=f"Newton iteration, {st['linear']}, full ramp (p = {st['fit']['exponent']:.2f})")
         if study:
             for name, v in study["variants"].items():
                 if v["rows"] and v["fit"] and v["fit"].get("exponent") is not None:
@@ -470,7 +475,8 @@ def parse_args(argv):
                     help=f"solver study, comma list of {', '.join(FE_VARIANTS)}; "
                          "name@N limits that variant to N dofs")
     ap.add_argument("--fe-linear", default="auto",
-                    help="solver.linear of the fe_newton stage (auto, lagged_lu, gmg, ...)")
+                    help="solver.linear of the fe_newton stage (auto, lagged_lu, gmg, ...); a comma "
+                         "list adds a stage fe_newton_NAME for each further solver")
     ap.add_argument("--fe-timeout", type=float, default=400.0,
                     help="seconds per FE case of the solver study; larger sizes are skipped after")
     ap.add_argument("--study", default=None,
@@ -484,8 +490,9 @@ def parse_args(argv):
     variants = [s.strip() for s in a.fe_solvers.split(",") if s.strip()]
     variants = [(v.split("@")[0], int(v.split("@")[1]) if "@" in v else None) for v in variants]
     bad += [v for v, _ in variants if v not in FE_VARIANTS]
-    if a.fe_linear not in {lin for lin, _ in FE_VARIANTS.values()} | {"auto"}:
-        bad.append(f"--fe-linear {a.fe_linear}")
+    a.fe_linear = [s.strip() for s in a.fe_linear.split(",") if s.strip()] or ["auto"]
+    bad += [f"--fe-linear {v}" for v in a.fe_linear
+            if v not in {lin for lin, _ in FE_VARIANTS.values()} | {"auto"}]
     if bad:
         ap.error(f"unknown stage or solver variant: {', '.join(bad)}")
     a.fe_solvers = variants
@@ -554,15 +561,17 @@ def main(argv=None):
         print(f"fe_newton on meshes {sizes}", flush=True)
         if not a.quick:                                 # fill the FFCx JIT cache (the timed
             bench_fe(sizes[:1], log=lambda *_: None)   # solve excludes form compilation anyway)
-        rows, failures = bench_fe(sizes, a.fe_linear)
-        parts = {k: fits(rows, "dofs", k) for k in ("assembly_s_per_iteration",
-                                                    "solve_reusing_s_per_iteration", "factorization_s",
-                                                    "time_s_load_corrected")}
-        res["stages"]["fe_newton"] = {
-            "size": "dofs", "measure": "full default pressurisation (5 load steps, fixed ends), "
-            f"solve time / Newton iterations, solver.linear {a.fe_linear}", "linear": a.fe_linear,
-            "rows": rows, "failures": failures,
-            "fit": fits(rows, "dofs", "time_s"), "parts_fit": parts}
+        for k, linear in enumerate(a.fe_linear):
+            stage = "fe_newton" if k == 0 else f"fe_newton_{linear}"
+            rows, failures = bench_fe(sizes, linear, name=stage)
+            parts = {p: fits(rows, "dofs", p) for p in ("assembly_s_per_iteration",
+                                                        "solve_reusing_s_per_iteration", "factorization_s",
+                                                        "time_s_load_corrected")}
+            res["stages"][stage] = {
+                "size": "dofs", "measure": "full default pressurisation (5 load steps, fixed ends), "
+                f"solve time / Newton iterations, solver.linear {linear}", "linear": linear,
+                "rows": rows, "failures": failures,
+                "fit": fits(rows, "dofs", "time_s"), "parts_fit": parts}
     study = None
     if a.fe_solvers:
         study = {"command": res["command"], "measure": "first load step only (13.332/5 kPa, one step)",
