@@ -44,9 +44,10 @@ Linear solvers (``linear``):
   grows with kappa (coarse-grid locking) and it is 3-5x slower than ``lagged_lu`` up to
   121k dofs (``multigrid``). Serial, ``tube_mesh`` meshes only; reused and rebuilt like
   ``gamg``.
-* ``auto``: ``lagged_lu`` up to ``AUTO_DIRECT_DOFS`` dofs; beyond, ``gmg`` for a serial
-  ``tube_mesh`` mesh (its cost per Newton iteration grows as dofs^1.1-1.2, LU's as
-  dofs^1.35-1.4; measured crossover beyond 10^6 dofs), else ``gamg``.
+* ``auto``: on a serial ``tube_mesh`` mesh ``lagged_lu`` up to ``AUTO_GMG_DOFS`` (1M) dofs,
+  ``gmg`` beyond (its cost per Newton iteration grows as dofs^1.05-1.2, the LU's as
+  dofs^1.35-1.42: the fits cross near 1M dofs); otherwise ``lagged_lu`` up to
+  ``AUTO_DIRECT_DOFS`` (1.5M, the LU's memory), ``gamg`` beyond.
 
 Krylov tolerances follow Eisenstat-Walker (inexact Newton) below ``krylov_rtol_max`` and
 are never tighter than the Newton tolerance needs.
@@ -80,6 +81,10 @@ from .mesh import END_X0, END_X1, LUMEN
 
 LINEAR_SOLVERS = ("auto", "mumps", "lagged_lu", "gamg", "hypre", "al_gamg", "gmg")
 AUTO_DIRECT_DOFS = 1_500_000   # beyond this the LU's memory (~2 GB per 250k dofs) grows
+# auto on a serial tube_mesh: gmg beyond this. Measured to 258k dofs, gmg's cost per Newton
+# iteration grows as dofs^1.05 and the lagged LU's as dofs^1.42 (upper halves of the
+# benchmark ladder; gmg 1.7x slower at 258k): the two fits cross near 1.05M dofs.
+AUTO_GMG_DOFS = 1_000_000
 _DEBUG = bool(os.environ.get("FE_MODELS_DEBUG"))
 ENDS = ("fixed", "free")
 # The hyperelastic kernels are dominated by pow() and divisions; -ffast-math makes them
@@ -338,10 +343,10 @@ class PressurizedTube:
     def _choose_linear(self):
         lin = self.options.linear
         if lin == "auto":
-            if self.num_dofs <= AUTO_DIRECT_DOFS:
-                lin = "lagged_lu"
-            else:   # gmg where it applies: its iteration count does not grow with the mesh
-                lin = "gmg" if self.comm.size == 1 and _is_tube_mesh(self.femesh) else "gamg"
+            if self.comm.size == 1 and _is_tube_mesh(self.femesh):
+                lin = "lagged_lu" if self.num_dofs <= AUTO_GMG_DOFS else "gmg"
+            else:
+                lin = "lagged_lu" if self.num_dofs <= AUTO_DIRECT_DOFS else "gamg"
         return lin
 
     def _make_al(self, prefix):

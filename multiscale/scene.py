@@ -106,8 +106,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                             "run stops with an error.", *_int_range(0, 30)),
     },
     "solver": {
-        "linear": Key("auto", str, "-", "Linear solver: 'auto' (lagged_lu below 1.5M dofs, else "
-                      "gmg on a structured tube, gamg otherwise), 'lagged_lu' (GMRES preconditioned by "
+        "linear": Key("auto", str, "-", "Linear solver: 'auto' (structured tube: lagged_lu up to 1M dofs, "
+                      "gmg beyond; other meshes: lagged_lu up to 1.5M dofs, gamg beyond), 'lagged_lu' (GMRES preconditioned by "
                       "a reused MUMPS LU), 'mumps' (fresh LU each iteration), 'gamg' / 'hypre' (GMRES + "
                       "AMG), 'al_gamg' (FGMRES + augmented-Lagrangian AMG: 3.5-7x slower than lagged_lu, "
                       "3.8x less memory at 257k dofs; results/benchmarks_fe_al.md), 'gmg' (GMRES + "

@@ -141,6 +141,7 @@ def test_auto_picks_gmg_beyond_the_direct_limit_on_a_tube_only(tmp_path, monkeyp
     mat = fe_material.make_material([C10], bulk_shear_ratio=1000.0)
     auto = fe_solver.SolverOptions(linear="auto")
     assert fe_solver.PressurizedTube(femesh((2, 8, 3)), [mat], options=auto).linear == "lagged_lu"
+    monkeypatch.setattr(fe_solver, "AUTO_GMG_DOFS", 10)
     monkeypatch.setattr(fe_solver, "AUTO_DIRECT_DOFS", 10)
     assert fe_solver.PressurizedTube(femesh((2, 8, 3)), [mat], options=auto).linear == "gmg"
     nodes, cells = fe_mesh.tube_arrays(L, RI, RO, 2, 8, 3)
