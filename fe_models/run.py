@@ -295,10 +295,11 @@ def run_pressurization(scene, out_dir, comm=None, progress=True, solver_override
     write_error = comm.bcast(write_error, root=0)
     if write_error:
         raise FEInputError(write_error)
-    fe_block["history"] = str(out_dir / history.HISTORY_NAME)
+    # file names relative to the run folder (a staged run is renamed after it is written)
+    fe_block["history"] = history.HISTORY_NAME
     if settings["write_xdmf"]:
         history.write_xdmf(out_dir, femesh.mesh, problem.u, local_steps, [sigma])
-        fe_block["xdmf"] = str(out_dir / history.XDMF_NAME)
+        fe_block["xdmf"] = history.XDMF_NAME
     fe_block["wall_s"] = time.perf_counter() - wall0
     return {"fe": fe_block, "material": material_block}
 

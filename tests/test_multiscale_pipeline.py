@@ -37,6 +37,8 @@ def test_summary_has_every_block(coarse_run):
         assert key in s["fe"], key
     for key in ["agents", "bonds", "inner_radius_mm", "outer_radius_mm", "wall_s"]:
         assert key in s["ab"], key
+    # the history is named relative to the run folder (the run was staged, then renamed)
+    assert (coarse_run / s["fe"]["history"]).is_file()
     for comp in ["circumferential", "radial", "axial"]:
         for key in ["fe_mean_mpa", "ab_mean_mpa", "average_inaccuracy_pct", "robust_inaccuracy_pct"]:
             assert np.isfinite(s["stress"][comp][key]), (comp, key)
