@@ -43,6 +43,14 @@ def write_json(path: str | os.PathLike, data) -> None:
     write_text(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
 
 
+def write_json_and_markdown(folder: str | os.PathLike, stem: str, data, markdown: str) -> None:
+    """An experiment's results: FOLDER/STEM.json (``data``) and FOLDER/STEM.md, each atomic."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_json(folder / f"{stem}.json", data)
+    write_text(folder / f"{stem}.md", markdown)
+
+
 def save_figure(fig, path: str | os.PathLike, dpi: int = 110) -> None:
     """Save a matplotlib figure as PNG atomically, then close it."""
     import matplotlib.pyplot as plt

@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-from multiscale.atomic import save_figure, write_json, write_text
+from multiscale.atomic import save_figure, write_json_and_markdown
 
 SIZES = [(3, 24, 14), (4, 32, 18), (6, 48, 27), (8, 64, 36), (10, 80, 45), (13, 104, 58)]
 QUICK_SIZES = [(2, 16, 9), (3, 24, 14), (4, 32, 18)]
@@ -238,9 +238,7 @@ def main(argv=None):
               "fitted_exponents": exps, "cpus": os.cpu_count(),
               "wall_s": time.perf_counter() - t0,
               "command": "python -m multiscale.experiments.bench_fe"}
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "fe_bench.json", result)
-    write_text(out / "fe_bench.md", markdown(result))
+    write_json_and_markdown(out, "fe_bench", result, markdown(result))
     plot(result, out / "fe_bench.png")
     print(f"wrote {out}/fe_bench.{{json,md,png}} in {result['wall_s']:.0f} s")
     return 0

@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-from multiscale.atomic import save_figure, write_json, write_text
+from multiscale.atomic import save_figure, write_json_and_markdown
 
 SIX_TERM = [0.01, 0.05, 0.3, 1.0, 3.0, 6.0]   # stiffening: W' grows to ~7.5 C10
 MESHES = [(2, 16, 9), (4, 32, 18), (8, 64, 36)]
@@ -158,9 +158,7 @@ def main(argv=None):
               "verification": rows, "locking": locking, "paper_scene": paper,
               "wall_s": time.perf_counter() - t_start, "quick": args.quick}
     if comm.rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
-        write_json(out / "fe_verification.json", result)
-        write_text(out / "fe_verification.md", markdown(result))
+        write_json_and_markdown(out, "fe_verification", result, markdown(result))
         plot(result, out / "fe_verification.png")
         print(f"wrote {out}/fe_verification.{{json,md,png}} in {result['wall_s']:.0f} s")
     return 0

@@ -202,10 +202,8 @@ def main(argv=None) -> int:
             comps[name] = compare(runs[ref], runs[test])
     res = {"command": "python -m multiscale.experiments.quarter_vs_full " + " ".join(argv or sys.argv[1:]),
            "date": time.strftime("%Y-%m-%d %H:%M"), "runs": list(runs.values()), "comparisons": comps}
-    from multiscale.atomic import write_json, write_text
-    args.results.mkdir(parents=True, exist_ok=True)
-    write_json(args.results / "quarter_vs_full.json", res)
-    write_text(args.results / "quarter_vs_full.md", markdown(res))
+    from multiscale.atomic import write_json_and_markdown
+    write_json_and_markdown(args.results, "quarter_vs_full", res, markdown(res))
     print(markdown(res))
     return 0
 

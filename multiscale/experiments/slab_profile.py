@@ -77,10 +77,8 @@ def main(argv=None) -> int:
     p.add_argument("--results", type=Path, default=Path("results"))
     args = p.parse_args(argv)
     res = profile(args.slab, args.full)
-    from multiscale.atomic import write_json, write_text
-    args.results.mkdir(parents=True, exist_ok=True)
-    write_json(args.results / "slab_profile.json", res)
-    write_text(args.results / "slab_profile.md", markdown(res))
+    from multiscale.atomic import write_json_and_markdown
+    write_json_and_markdown(args.results, "slab_profile", res, markdown(res))
     print(markdown(res))
     return 0
 

@@ -249,7 +249,6 @@ def main(argv=None) -> int:
     if unknown:
         print(f"tradeoff: error: unknown knob(s) {sorted(unknown)}; known: {sorted(KNOBS)}", file=sys.stderr)
         return 2
-    from multiscale.atomic import write_json, write_text
     args.results.mkdir(parents=True, exist_ok=True)
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     previous = args.results / "tradeoff.json"
@@ -268,16 +267,15 @@ def main(argv=None) -> int:
 
 def _write(args, rows: list[dict], commit: str) -> None:
     """Write the CSV, JSON, Markdown and plot after every knob (a later failure keeps them)."""
-    from multiscale.atomic import write_json, write_text
+    from multiscale.atomic import write_json_and_markdown, write_text
     fields = list(dict.fromkeys(k for r in rows for k in r))
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=fields, restval="")
     w.writeheader(); w.writerows(rows)
     write_text(args.results / "tradeoff.csv", buf.getvalue())
     recs = recommendations(rows)
-    write_json(args.results / "tradeoff.json", {"commit": commit, "base": args.base, "rows": rows,
-                                                 "recommendations": recs})
-    write_text(args.results / "tradeoff.md", markdown(rows, recs))
+    write_json_and_markdown(args.results, "tradeoff", {"commit": commit, "base": args.base, "rows": rows,
+                                                       "recommendations": recs}, markdown(rows, recs))
     plot(rows, args.results / "tradeoff.png")
 
 
