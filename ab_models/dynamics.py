@@ -12,7 +12,7 @@ from dataclasses import dataclass, asdict
 import numpy as np
 
 from . import integrate_kernels as ik
-from . import kernels, volumetric
+from . import kernels, sell, volumetric
 from ._atomic import atomic_path
 from .errors import ABInputError, NumericalError
 from .forcefield import ForceField, characteristic_force, characteristic_stiffness
@@ -40,6 +40,19 @@ class NeighbourList:
         self.rmax = float(t.radius.max())
         self.strain = 0.0  # Lipschitz bound of the prescribed motion carried along since the build
         self.builds = 1
+        self._sell = {}    # entry_rest -> sell.SellList, built on first use (sell_list)
+        self._reuse = None  # a previous list's SellList whose storage the next layout may take
+
+    def sell_list(self, tissue, entry_rest):
+        """SELL-4 copy of this list (``ab_models.sell``), with the bond rest lengths if
+        ``entry_rest``; built on first use and kept until the list is rebuilt."""
+        sl = self._sell.get(entry_rest)
+        if sl is None:
+            sl = sell.sell_layout(self.ptr, self.nbr, tissue.bond_ptr, tissue.bond_rest if entry_rest else None,
+                                  reuse=self._reuse)
+            self._sell[entry_rest] = sl
+            self._reuse = None
+        return sl
 
     def limit2(self):
         """Squared largest displacement (relative to x0) that keeps the list valid.
@@ -63,6 +76,8 @@ def _new_list(tissue, old=None):
     nl = NeighbourList(tissue, skin)
     if old is not None:
         nl.builds = old.builds + 1
+        nl._reuse = next(iter(old._sell.values()), None)
+        old._sell = {}  # its storage now belongs to the new list
     tissue._nlist = nl
     return nl
 
@@ -108,14 +123,21 @@ def volumetric_terms(tissue, field):
 
 
 def _kernel_call(tissue, field, nl, out, stats, v, mobile):
+    """Forces into out with the fastest kernel for the case: uniform radius and one
+    coefficient set without the volumetric term on the SELL-4 list (``ab_models.sell``),
+    with it ``kernels.forces_nl_fast_rest`` (rest length "initial"), else ``kernels.forces_nl``.
+    Returns the per-chunk integrator sums (NCHUNK,6) if ``stats``."""
     table = field.pair_table(nl.n_layers)
-    kern = kernels.forces_nl
-    if nl.uniform and table.shape[0] == 1:
-        if not field.contact_rest:
-            kern = kernels.forces_nl_fast_rest
-        elif not field.volumetric:
-            kern = kernels.forces_nl_fast
     part = np.zeros((kernels.NCHUNK, 6))
+    if nl.uniform and table.shape[0] == 1 and not field.volumetric:
+        sl = nl.sell_list(tissue, not field.contact_rest)
+        rest = 2.0 * float(tissue.radius[0]) if field.contact_rest else sl.srest
+        sell.forces_sell(tissue.positions, tissue.radius, sl.sptr, sl.snbr, rest, sl.agent, sl.window, table, field.B,
+                         field.compress, stats, v, mobile, nl.x0, out, part)
+        return part
+    kern = kernels.forces_nl
+    if nl.uniform and table.shape[0] == 1 and not field.contact_rest:
+        kern = kernels.forces_nl_fast_rest
     q = volumetric_terms(tissue, field)
     kern(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest, tissue.layer, table,
          int(nl.n_layers), field.B, field.contact_rest, field.compress, field.volumetric, q, tissue.reference,

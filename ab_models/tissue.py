@@ -68,7 +68,8 @@ class Tissue:
         return self.bond_rest[src < self.bond_nbr]
 
     def invalidate(self):
-        """Drop the cached neighbour list (call after editing positions by hand)."""
+        """Drop the cached neighbour list and its SELL copy (call after editing positions,
+        bonds or rest lengths by hand)."""
         self._nlist = None
 
 

@@ -28,7 +28,9 @@ step, without neighbour-list rebuilds (rebuilds are reported separately); how ma
 FIRE iterations took the fused path; (h) the traversal floor: forces_nl_fast's loop with
 the bond arithmetic removed (same loads, non-bonded rows, sums and stores; a diagnostic
 kernel defined here), i.e. what the loop costs before any force is computed, and the
-contact kernel on one thread (two-thread speed-up). CPU times (time.process_time, all threads) are given
+contact kernel on one thread (two-thread speed-up); (i) the SELL-4 kernel (ab_models.sell,
+what dynamics routes the uniform non-volumetric case to since session 6) in both rest-length
+modes, its layout build, and "force + step" with it (the headline figure). CPU times (time.process_time, all threads) are given
 next to wall times: the 2 cores are shared with other engineers, load averages at start and
 end are recorded.
 """
@@ -222,10 +224,34 @@ def bench_half_and_step(tissue, field):
             full()
         finally:
             numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
-    for fn in (full, halfk, step_fused, step_two_pass, full_initial, vol_terms, full_vol, floor, full_one_thread):
+    # (i) the SELL-4 layout (fresh builds, then reused storage as after a list rebuild) and kernel
+    from ab_models import sell
+    t = time.perf_counter()
+    sl = sell.sell_layout(nl.ptr, nl.nbr, tissue.bond_ptr)
+    t_sell = time.perf_counter() - t
+    t = time.perf_counter()
+    slr = sell.sell_layout(nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest)
+    t_sell_rest = time.perf_counter() - t
+    t = time.perf_counter()
+    sell.sell_layout(nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest, reuse=slr)
+    t_sell_reuse = time.perf_counter() - t
+    f5 = np.empty((m, 3))
+    part5 = np.zeros((kernels.NCHUNK, 6))
+    s0 = 2.0 * float(tissue.radius[0])
+
+    def sellk():
+        sell.forces_sell(tissue.positions, tissue.radius, sl.sptr, sl.snbr, s0, sl.agent, sl.window, table, field.B,
+                         False, True, v, mob, nl.x0, f5, part5)
+
+    def sell_initial():
+        sell.forces_sell(tissue.positions, tissue.radius, slr.sptr, slr.snbr, slr.srest, slr.agent, slr.window, table,
+                         field.B, True, True, v, mob, nl.x0, f3, part)
+    for fn in (full, halfk, step_fused, step_two_pass, full_initial, vol_terms, full_vol, floor, full_one_thread, sellk,
+               sell_initial):
         fn()
     variants = {"full": full, "half": halfk, "fused": step_fused, "two": step_two_pass, "initial": full_initial,
-                "vol_terms": vol_terms, "vol": full_vol, "floor": floor, "one_thread": full_one_thread}
+                "vol_terms": vol_terms, "vol": full_vol, "floor": floor, "one_thread": full_one_thread, "sell": sellk,
+                "sell_initial": sell_initial}
     res = {k: [] for k in variants}
     for _ in range(3):  # interleaved blocks: the same load for every variant
         for k, fn in variants.items():
@@ -251,7 +277,18 @@ def bench_half_and_step(tissue, field):
             "volumetric_terms_pass_s": med["vol_terms"][0],
             "nl_fast_rest_kernel_initial_rest_odd_volumetric_s": med["vol"][0],
             "shipped_model_force_plus_step_s (volumetric pass + kernel + fused step)":
-                med["vol_terms"][0] + med["vol"][0] + med["fused"][0]}
+                med["vol_terms"][0] + med["vol"][0] + med["fused"][0],
+            "sell_layout_build_s (contact rest, fresh storage)": t_sell,
+            "sell_layout_build_s (initial rest, fresh storage)": t_sell_rest,
+            "sell_layout_build_s (initial rest, reused storage as after a rebuild)": t_sell_reuse,
+            "sell_entries (incl. padding)": sl.n_entries, "sell_padding_pct": 100.0 * (sl.n_entries / e - 1),
+            "sell_vs_nl_fast_max_rel_diff": float(np.abs(f5 - f1).max() / np.abs(f1).max()),
+            "sell_kernel_with_sums_s": med["sell"][0], "sell_kernel_with_sums_cpu_s": med["sell"][1],
+            "sell_over_nl_fast_time": med["sell"][0] / med["full"][0],
+            "sell_kernel_initial_rest_odd_s": med["sell_initial"][0],
+            "sell_initial_over_nl_fast_rest_time": med["sell_initial"][0] / med["initial"][0],
+            "force_plus_step_s (sell kernel with sums + fused step, no rebuild)": med["sell"][0] + med["fused"][0],
+            "force_plus_step_cpu_s (sell)": med["sell"][1] + med["fused"][1]}
 
 
 def main():
@@ -387,6 +424,9 @@ def main():
                          "fire_iterations_with_fused_step (of 30)": fused[0]}
     hs = half
     fs = hs["force_plus_step_s (nl_fast kernel with sums + fused step, no rebuild)"]
+    hs["force_plus_step_directed_entries_per_s (nl_fast)"] = e / fs
+    hs["force_plus_step_undirected_pairs_per_s (nl_fast)"] = 0.5 * e / fs
+    fs = hs["force_plus_step_s (sell kernel with sums + fused step, no rebuild)"]
     hs["force_plus_step_directed_entries_per_s"] = e / fs
     hs["force_plus_step_undirected_pairs_per_s"] = 0.5 * e / fs
     res["force_step"]["this_round"] = hs
