@@ -145,13 +145,16 @@ def forces_sell(pos, rad, sptr, snbr, srest, agent, window, coef, b, compress, s
     are whole windows, so a chunk's blocks hold exactly the agents of a range).
 
     The four lanes are written out one after the other on purpose: LLVM's SLP vectoriser
-    packs the four identical chains into 4-wide vector instructions. (The same lanes as
+    packs the four identical chains into 4-wide vector instructions. Indices are unsigned
+    and positions read from the flat (3M,) view: otherwise every gather carries Numba's
+    negative-index fix-up and a multiply by the runtime row stride (9 % slower). (The same lanes as
     calls of one inline="always" helper vectorise as well but take ~40 s to compile; as a
     plain helper call they stay scalar, 1.5x slower.) Per entry: j >= 0 a bond, ~j a
     repulsion-only entry (bond term masked off); Hertz repulsion once overlapping, the
     polynomial bond force (eq. 2) in tension (or in compression with ``compress``); the
     clamps give exactly zero outside their ranges, as in forces_nl_fast."""
     m = pos.shape[0]
+    pf = pos.reshape(-1)  # flat (3M,): row j at 3 j, no runtime row stride in the gathers
     nblk = sptr.shape[0] - 1
     wb = window // LANES  # chunks of whole windows: chunk c owns the agents of its slots
     size = (nblk + NCHUNK * wb - 1) // (NCHUNK * wb) * wb
@@ -177,6 +180,7 @@ def forces_sell(pos, rad, sptr, snbr, srest, agent, window, coef, b, compress, s
             i1 = agent[q + 1]
             i2 = agent[q + 2]
             i3 = agent[q + 3]
+            u0, u1, u2, u3 = np.uint64(i0), np.uint64(i1), np.uint64(i2), np.uint64(i3)
             x0_, y0_, z0_ = pos[i0, 0], pos[i0, 1], pos[i0, 2]
             x1_, y1_, z1_ = pos[i1, 0], pos[i1, 1], pos[i1, 2]
             x2_, y2_, z2_ = pos[i2, 0], pos[i2, 1], pos[i2, 2]
@@ -184,15 +188,15 @@ def forces_sell(pos, rad, sptr, snbr, srest, agent, window, coef, b, compress, s
             fx0 = fy0 = fz0 = fx1 = fy1 = fz1 = fx2 = fy2 = fz2 = fx3 = fy3 = fz3 = 0.0
             for e in range(sptr[blk], sptr[blk + 1], LANES):
                 # lane 0: entry e of agent i0
-                jj = snbr[e]
-                j = jj ^ (jj >> 31)
+                jj = snbr[np.uint64(e)]  # unsigned indices: no negative-index wraparound code
+                j = np.uint64(jj ^ (jj >> 31))
                 bond = 1.0 if jj >= 0 else 0.0
                 l0 = _rest(srest, e)
-                dx = pos[j, 0] - x0_
-                dy = pos[j, 1] - y0_
-                dz = pos[j, 2] - z0_
+                dx = pf[3 * j] - x0_
+                dy = pf[3 * j + 1] - y0_
+                dz = pf[3 * j + 2] - z0_
                 # padding (j = i0): d > 0 and force 0; a real coincident pair still gives NaN (blow-up check)
-                d = math.sqrt(dx * dx + dy * dy + dz * dz + (1e-300 if j == i0 else 0.0))
+                d = math.sqrt(dx * dx + dy * dy + dz * dz + (1e-300 if j == u0 else 0.0))
                 a = math.sqrt(rh * max(s0 - d, 0.0))
                 qh = 4.0 * a - h1
                 q2 = qh * qh
@@ -204,14 +208,14 @@ def forces_sell(pos, rad, sptr, snbr, srest, agent, window, coef, b, compress, s
                 fy0 += w * dy
                 fz0 += w * dz
                 # lane 1
-                jj = snbr[e + 1]
-                j = jj ^ (jj >> 31)
+                jj = snbr[np.uint64(e + 1)]
+                j = np.uint64(jj ^ (jj >> 31))
                 bond = 1.0 if jj >= 0 else 0.0
                 l0 = _rest(srest, e + 1)
-                dx = pos[j, 0] - x1_
-                dy = pos[j, 1] - y1_
-                dz = pos[j, 2] - z1_
-                d = math.sqrt(dx * dx + dy * dy + dz * dz + (1e-300 if j == i1 else 0.0))
+                dx = pf[3 * j] - x1_
+                dy = pf[3 * j + 1] - y1_
+                dz = pf[3 * j + 2] - z1_
+                d = math.sqrt(dx * dx + dy * dy + dz * dz + (1e-300 if j == u1 else 0.0))
                 a = math.sqrt(rh * max(s0 - d, 0.0))
                 qh = 4.0 * a - h1
                 q2 = qh * qh
@@ -223,14 +227,14 @@ def forces_sell(pos, rad, sptr, snbr, srest, agent, window, coef, b, compress, s
                 fy1 += w * dy
                 fz1 += w * dz
                 # lane 2
-                jj = snbr[e + 2]
-                j = jj ^ (jj >> 31)
+                jj = snbr[np.uint64(e + 2)]
+                j = np.uint64(jj ^ (jj >> 31))
                 bond = 1.0 if jj >= 0 else 0.0
                 l0 = _rest(srest, e + 2)
-                dx = pos[j, 0] - x2_
-                dy = pos[j, 1] - y2_
-                dz = pos[j, 2] - z2_
-                d = math.sqrt(dx * dx + dy * dy + dz * dz + (1e-300 if j == i2 else 0.0))
+                dx = pf[3 * j] - x2_
+                dy = pf[3 * j + 1] - y2_
+                dz = pf[3 * j + 2] - z2_
+                d = math.sqrt(dx * dx + dy * dy + dz * dz + (1e-300 if j == u2 else 0.0))
                 a = math.sqrt(rh * max(s0 - d, 0.0))
                 qh = 4.0 * a - h1
                 q2 = qh * qh
@@ -242,14 +246,14 @@ def forces_sell(pos, rad, sptr, snbr, srest, agent, window, coef, b, compress, s
                 fy2 += w * dy
                 fz2 += w * dz
                 # lane 3
-                jj = snbr[e + 3]
-                j = jj ^ (jj >> 31)
+                jj = snbr[np.uint64(e + 3)]
+                j = np.uint64(jj ^ (jj >> 31))
                 bond = 1.0 if jj >= 0 else 0.0
                 l0 = _rest(srest, e + 3)
-                dx = pos[j, 0] - x3_
-                dy = pos[j, 1] - y3_
-                dz = pos[j, 2] - z3_
-                d = math.sqrt(dx * dx + dy * dy + dz * dz + (1e-300 if j == i3 else 0.0))
+                dx = pf[3 * j] - x3_
+                dy = pf[3 * j + 1] - y3_
+                dz = pf[3 * j + 2] - z3_
+                d = math.sqrt(dx * dx + dy * dy + dz * dz + (1e-300 if j == u3 else 0.0))
                 a = math.sqrt(rh * max(s0 - d, 0.0))
                 qh = 4.0 * a - h1
                 q2 = qh * qh
