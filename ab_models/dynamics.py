@@ -40,18 +40,15 @@ class NeighbourList:
         self.rmax = float(t.radius.max())
         self.strain = 0.0  # Lipschitz bound of the prescribed motion carried along since the build
         self.builds = 1
-        self._sell = {}    # entry_rest -> sell.SellList, built on first use (sell_list)
-        self._reuse = None  # a previous list's SellList whose storage the next layout may take
+        self._sell = {}  # entry_rest -> sell.SellList, built on first use (sell_list)
 
     def sell_list(self, tissue, entry_rest):
         """SELL-4 copy of this list (``ab_models.sell``), with the bond rest lengths if
         ``entry_rest``; built on first use and kept until the list is rebuilt."""
         sl = self._sell.get(entry_rest)
         if sl is None:
-            sl = sell.sell_layout(self.ptr, self.nbr, tissue.bond_ptr, tissue.bond_rest if entry_rest else None,
-                                  reuse=self._reuse)
+            sl = sell.sell_layout(self.ptr, self.nbr, tissue.bond_ptr, tissue.bond_rest if entry_rest else None)
             self._sell[entry_rest] = sl
-            self._reuse = None
         return sl
 
     def limit2(self):
@@ -76,8 +73,6 @@ def _new_list(tissue, old=None):
     nl = NeighbourList(tissue, skin)
     if old is not None:
         nl.builds = old.builds + 1
-        nl._reuse = next(iter(old._sell.values()), None)
-        old._sell = {}  # its storage now belongs to the new list
     tissue._nlist = nl
     return nl
 

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
-from numba import generated_jit, njit, prange, types
+from numba import njit, prange, types
+from numba.extending import overload
 
 from .kernels import C3PI, C27PI2, C36PI, FASTMATH, NCHUNK, _chunk_stats
 
@@ -44,7 +45,6 @@ class SellList:
     srest: object
     agent: np.ndarray
     window: int = WINDOW
-    buffers: tuple = ()  # (snbr, srest) storage that snbr/srest are views of; reused by the next layout
 
     @property
     def n_entries(self):
@@ -91,22 +91,11 @@ def _fill(ptr, nbr, bptr, brest, agent, m, sptr, snbr, srest, with_rest):
                     srest[e] = brest[bptr[i] + k] if (k < nb and k < n) else 1.0
 
 
-def _buffer(old, n, dtype):
-    """A length-n view of ``old`` if it is large enough, else of a new array with 5 % headroom
-    (a rebuilt list has about the same size: reusing the storage saves the page faults of
-    ~10^8 fresh bytes)."""
-    if old is not None and old.shape[0] >= n and old.dtype == dtype:
-        return old, old[:n]
-    new = np.empty(int(n * 1.05) + 64, dtype)
-    return new, new[:n]
-
-
-def sell_layout(ptr, nbr, bptr, brest=None, window=WINDOW, reuse=None):
+def sell_layout(ptr, nbr, bptr, brest=None, window=WINDOW):
     """SELL-4 copy of a tissue neighbour list (``dynamics.NeighbourList``: row i = the bonds
     of i in bond-CSR order, then its non-bonded entries). ptr (M+1,) int64, nbr (E,) int32,
     bptr (M+1,) int64 the tissue's bond CSR; brest (2K,) float64 mm its rest lengths, or
-    None (no srest: the kernel's rest length is then r_i + r_j). ``reuse``: a previous
-    SellList whose storage may be overwritten. Returns a SellList."""
+    None (no srest: the kernel's rest length is then r_i + r_j). Returns a SellList."""
     if window % LANES or window <= 0:
         raise ValueError(f"sell_layout: window must be a positive multiple of {LANES}, got {window}")
     m = ptr.shape[0] - 1
@@ -118,17 +107,21 @@ def sell_layout(ptr, nbr, bptr, brest=None, window=WINDOW, reuse=None):
     sptr = np.zeros(len(width) + 1, np.int64)
     np.cumsum(width * LANES, out=sptr[1:])
     with_rest = brest is not None
-    old = reuse.buffers if reuse is not None and reuse.buffers else (None, None)
-    nbuf, snbr = _buffer(old[0], sptr[-1], np.int32)
-    rbuf, srest = _buffer(old[1], sptr[-1] if with_rest else 0, np.float64)
+    snbr = np.empty(sptr[-1], np.int32)
+    srest = np.empty(sptr[-1] if with_rest else 0, np.float64)
     _fill(ptr, nbr, bptr, brest if with_rest else srest, agent, m, sptr, snbr, srest, with_rest)
-    return SellList(sptr, snbr, srest if with_rest else None, agent, window, (nbuf, rbuf if with_rest else None))
+    return SellList(sptr, snbr, srest if with_rest else None, agent, window)
 
 
-@generated_jit(nopython=True, cache=True)
 def _rest(srest, e):
     """Bond rest length of SELL entry e: srest[e] (array: rest-length mode "initial") or
-    the constant srest itself (float: r_i + r_j of a uniform radius, the paper's mode)."""
+    the constant srest itself (float: r_i + r_j of a uniform radius, the paper's mode).
+    Compiled per argument type through the overload below (two kernel specialisations)."""
+    return srest[e] if isinstance(srest, np.ndarray) else srest
+
+
+@overload(_rest, inline="always")
+def _rest_overload(srest, e):
     if isinstance(srest, types.Array):
         return lambda srest, e: srest[e]
     return lambda srest, e: srest

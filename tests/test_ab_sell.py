@@ -1,7 +1,7 @@
 """SELL-4 neighbour-list copy and its kernel (ab_models.sell): layout invariants, forces
 against the NumPy reference in both rest-length modes and with compressed bonds, bitwise
-independence of the thread count, the block layout changing round-off only, integrator sums, the routing in
-ab_models.dynamics and the storage handed on when the list is rebuilt."""
+independence of the thread count, the block layout changing round-off only, integrator
+sums, the routing in ab_models.dynamics and a new layout with a rebuilt list."""
 import numba
 import numpy as np
 import pytest
@@ -122,15 +122,13 @@ def test_bitwise_independent_of_threads_and_layout_and_sums_match_csr_kernel():
     assert np.allclose(s_sell, s_csr, rtol=1e-12, atol=0)
 
 
-def test_rebuilt_list_takes_over_the_storage():
+def test_rebuilt_list_gets_a_new_layout():
     t = _tissue()
     field = ab.ForceField(MEDIA)
     ab.tissue_forces(t, field)
     old = t._nlist
-    buffers = old._sell[False].buffers
     t.positions[:] *= 1.02  # moves the outer agents by more than skin / 2
     f = ab.tissue_forces(t, field)
-    assert t._nlist is not old and old._sell == {}
-    assert t._nlist._sell[False].buffers[0] is buffers[0]  # no fresh allocation
+    assert t._nlist is not old and t._nlist._sell[False] is not old._sell[False]
     f0 = ref.interaction_forces_np(t.positions, t.radius, t.bonds(), MEDIA)
     assert np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()

@@ -224,7 +224,7 @@ def bench_half_and_step(tissue, field):
             full()
         finally:
             numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
-    # (i) the SELL-4 layout (fresh builds, then reused storage as after a list rebuild) and kernel
+    # (i) the SELL-4 layout (both rest-length modes) and kernel
     from ab_models import sell
     t = time.perf_counter()
     sl = sell.sell_layout(nl.ptr, nl.nbr, tissue.bond_ptr)
@@ -232,9 +232,6 @@ def bench_half_and_step(tissue, field):
     t = time.perf_counter()
     slr = sell.sell_layout(nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest)
     t_sell_rest = time.perf_counter() - t
-    t = time.perf_counter()
-    sell.sell_layout(nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest, reuse=slr)
-    t_sell_reuse = time.perf_counter() - t
     f5 = np.empty((m, 3))
     part5 = np.zeros((kernels.NCHUNK, 6))
     s0 = 2.0 * float(tissue.radius[0])
@@ -278,9 +275,8 @@ def bench_half_and_step(tissue, field):
             "nl_fast_rest_kernel_initial_rest_odd_volumetric_s": med["vol"][0],
             "shipped_model_force_plus_step_s (volumetric pass + kernel + fused step)":
                 med["vol_terms"][0] + med["vol"][0] + med["fused"][0],
-            "sell_layout_build_s (contact rest, fresh storage)": t_sell,
-            "sell_layout_build_s (initial rest, fresh storage)": t_sell_rest,
-            "sell_layout_build_s (initial rest, reused storage as after a rebuild)": t_sell_reuse,
+            "sell_layout_build_s (contact rest)": t_sell,
+            "sell_layout_build_s (initial rest)": t_sell_rest,
             "sell_entries (incl. padding)": sl.n_entries, "sell_padding_pct": 100.0 * (sl.n_entries / e - 1),
             "sell_vs_nl_fast_max_rel_diff": float(np.abs(f5 - f1).max() / np.abs(f1).max()),
             "sell_kernel_with_sums_s": med["sell"][0], "sell_kernel_with_sums_cpu_s": med["sell"][1],
