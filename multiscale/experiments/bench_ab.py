@@ -30,7 +30,10 @@ the bond arithmetic removed (same loads, non-bonded rows, sums and stores; a dia
 kernel defined here), i.e. what the loop costs before any force is computed, and the
 contact kernel on one thread (two-thread speed-up); (i) the SELL-4 kernel (ab_models.sell,
 what dynamics routes the uniform non-volumetric case to since session 6) in both rest-length
-modes, its layout build, and "force + step" with it (the headline figure). CPU times (time.process_time, all threads) are given
+modes, its layout build, and "force + step" with it (the headline figure). Items (f)-(i) are
+timed in 7 interleaved blocks, each variant's time being the median over the blocks of its
+fastest of 5 calls in the block (the machine's run-to-run swings are larger than the differences
+between kernels; the minimum within a block drops transient slowdowns). CPU times (time.process_time, all threads) are given
 next to wall times: the 2 cores are shared with other engineers, load averages at start and
 end are recorded.
 """
@@ -107,7 +110,9 @@ def bench_per_cell():
             "agents_per_s": len(p) / dt}
 
 
-def _timed(fn, n):
+def _timed(fn, n, best=False):
+    """(wall, cpu) s of one call of fn: the median of n calls, or with ``best`` the fastest
+    (the machine's noise only ever adds time)."""
     wall, cpu = [], []
     for _ in range(n):
         a = time.perf_counter()
@@ -115,7 +120,8 @@ def _timed(fn, n):
         fn()
         wall.append(time.perf_counter() - a)
         cpu.append(time.process_time() - b)
-    return float(np.median(wall)), float(np.median(cpu))
+    pick = np.min if best else np.median
+    return float(pick(wall)), float(pick(cpu))
 
 
 @numba.njit(parallel=True, fastmath=FASTMATH)
@@ -250,9 +256,9 @@ def bench_half_and_step(tissue, field):
                 "vol_terms": vol_terms, "vol": full_vol, "floor": floor, "one_thread": full_one_thread, "sell": sellk,
                 "sell_initial": sell_initial}
     res = {k: [] for k in variants}
-    for _ in range(3):  # interleaved blocks: the same load for every variant
+    for _ in range(7):  # interleaved blocks: the same load for every variant; per block the fastest of 5
         for k, fn in variants.items():
-            res[k].append(_timed(fn, 5))
+            res[k].append(_timed(fn, 5, best=True))
     med = {k: (float(np.median([a for a, _ in r])), float(np.median([c for _, c in r]))) for k, r in res.items()}
     e = nl.n_entries
     he = int(hptr[-1])
