@@ -20,9 +20,8 @@ changes it at round-off only (how LLVM's unrolled partial sums are combined).
 uniform radii, one coefficient set and no volumetric term; results/bench_ab.json has the
 timings against ``kernels.forces_nl_fast`` on the paper's vessel.
 """
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange, types
@@ -71,6 +70,8 @@ def _lane_agents(deg, window):
 
 @njit(cache=True, parallel=True)
 def _fill(ptr, nbr, bptr, brest, agent, m, sptr, snbr, srest, with_rest):
+    """Write every lane's row (bonds as j, then non-bonded entries as ~j, then padding = the
+    lane's own agent) into snbr and, ``with_rest``, the bonds' rest lengths into srest."""
     nblk = sptr.shape[0] - 1
     for b in prange(nblk):
         width = (sptr[b + 1] - sptr[b]) // LANES
