@@ -252,9 +252,11 @@ def bench_half_and_step(tissue, field):
     for fn in (full, halfk, step_fused, step_two_pass, full_initial, vol_terms, full_vol, floor, full_one_thread, sellk,
                sell_initial):
         fn()
-    variants = {"full": full, "half": halfk, "fused": step_fused, "two": step_two_pass, "initial": full_initial,
-                "vol_terms": vol_terms, "vol": full_vol, "floor": floor, "one_thread": full_one_thread, "sell": sellk,
-                "sell_initial": sell_initial}
+    # each kernel right after the fused step (what precedes it in a FIRE iteration); the one-thread
+    # run last (after it the pool's second thread has to wake up again)
+    variants = {"full": full, "fused": step_fused, "sell": sellk, "fused2": step_fused, "initial": full_initial,
+                "fused3": step_fused, "sell_initial": sell_initial, "half": halfk, "two": step_two_pass,
+                "vol_terms": vol_terms, "vol": full_vol, "floor": floor, "one_thread": full_one_thread}
     res = {k: [] for k in variants}
     for _ in range(7):  # interleaved blocks: the same load for every variant; per block the fastest of 5
         for k, fn in variants.items():
