@@ -400,6 +400,18 @@ def forces_nl(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_res
             _store_part(part, c, p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
 
 
+@njit(cache=True, inline="always")
+def uniform_pair_constants(rad, coef, b):
+    """Constants of the uniform-radius kernels: (s0 = 2 r, effective radius r/2, s0^2,
+    Hertz prefactor 8 B / (3 r/2), c_1..c_6 of coefficient row 0), from rad[0] (mm), coef
+    (P,6) MPa and B MPa."""
+    r0 = rad[0]
+    s0 = 2.0 * r0
+    reff0 = 0.5 * r0
+    return (s0, reff0, s0 * s0, 8.0 * b / (3.0 * reff0), coef[0, 0], coef[0, 1], coef[0, 2], coef[0, 3],
+            coef[0, 4], coef[0, 5])
+
+
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
 def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contact_rest, compress, vol, q, ref,
                    uniform, stats, v, mobile, x0, out, part):
@@ -410,17 +422,7 @@ def forces_nl_fast(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, contac
     one division per entry, which lets LLVM vectorise it (AVX2 gathers, 4 entries)."""
     m = pos.shape[0]
     size = (m + NCHUNK - 1) // NCHUNK
-    r0 = rad[0]
-    s0 = 2.0 * r0
-    reff0 = 0.5 * r0
-    ss0 = s0 * s0
-    kh = 8.0 * b / (3.0 * reff0)
-    c0 = coef[0, 0]
-    c1 = coef[0, 1]
-    c2 = coef[0, 2]
-    c3 = coef[0, 3]
-    c4 = coef[0, 4]
-    c5 = coef[0, 5]
+    s0, reff0, ss0, kh, c0, c1, c2, c3, c4, c5 = uniform_pair_constants(rad, coef, b)
     lo = -1e300 if compress else 0.0
     for c in prange(NCHUNK):
         p_fv = 0.0
@@ -481,17 +483,7 @@ def forces_nl_fast_rest(pos, rad, ptr, nbr, bptr, brest, layer, coef, nlay, b, c
     one division per entry, which lets LLVM vectorise it (AVX2 gathers, 4 entries)."""
     m = pos.shape[0]
     size = (m + NCHUNK - 1) // NCHUNK
-    r0 = rad[0]
-    s0 = 2.0 * r0
-    reff0 = 0.5 * r0
-    ss0 = s0 * s0
-    kh = 8.0 * b / (3.0 * reff0)
-    c0 = coef[0, 0]
-    c1 = coef[0, 1]
-    c2 = coef[0, 2]
-    c3 = coef[0, 3]
-    c4 = coef[0, 4]
-    c5 = coef[0, 5]
+    s0, reff0, ss0, kh, c0, c1, c2, c3, c4, c5 = uniform_pair_constants(rad, coef, b)
     lo = -1e300 if compress else 0.0
     for c in prange(NCHUNK):
         p_fv = 0.0
@@ -643,17 +635,7 @@ def forces_half_fast(pos, rad, hptr, hmid, hnbr, coef, b, stats, v, mobile, x0, 
     bench_ab and the tests call it."""
     m = pos.shape[0]
     size = (m + NCHUNK - 1) // NCHUNK
-    r0 = rad[0]
-    s0 = 2.0 * r0
-    reff0 = 0.5 * r0
-    ss0 = s0 * s0
-    kh = 8.0 * b / (3.0 * reff0)
-    c0 = coef[0, 0]
-    c1 = coef[0, 1]
-    c2 = coef[0, 2]
-    c3 = coef[0, 3]
-    c4 = coef[0, 4]
-    c5 = coef[0, 5]
+    s0, reff0, ss0, kh, c0, c1, c2, c3, c4, c5 = uniform_pair_constants(rad, coef, b)
     for c in prange(NCHUNK):
         lo = c * size
         hi = min(m, (c + 1) * size)

@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit, prange, types
 from numba.extending import overload
 
-from .kernels import C3PI, C27PI2, C36PI, FASTMATH, NCHUNK, _chunk_stats
+from .kernels import C3PI, C27PI2, C36PI, FASTMATH, NCHUNK, _chunk_stats, uniform_pair_constants
 
 LANES = 4      # agents per block (one 256-bit vector of float64)
 WINDOW = 128   # agents sorted by entry count within windows of this many (a multiple of LANES)
@@ -152,20 +152,10 @@ def forces_sell(pos, rad, sptr, snbr, srest, agent, window, coef, b, compress, s
     nblk = sptr.shape[0] - 1
     wb = window // LANES  # chunks of whole windows: chunk c owns the agents of its slots
     size = (nblk + NCHUNK * wb - 1) // (NCHUNK * wb) * wb
-    r0 = rad[0]
-    s0 = 2.0 * r0
-    rh = 0.5 * r0   # effective radius r/2
-    ss0 = s0 * s0
-    kh = 8.0 * b / (3.0 * rh)
+    s0, rh, ss0, kh, c0, c1, c2, c3, c4, c5 = uniform_pair_constants(rad, coef, b)  # rh: effective radius r/2
     h1 = C3PI * rh
     h2 = C36PI * rh
     h3 = C27PI2 * rh * rh
-    c0 = coef[0, 0]
-    c1 = coef[0, 1]
-    c2 = coef[0, 2]
-    c3 = coef[0, 3]
-    c4 = coef[0, 4]
-    c5 = coef[0, 5]
     lo = -1e300 if compress else 0.0
     for c in prange(NCHUNK):
         for blk in range(c * size, min(nblk, (c + 1) * size)):

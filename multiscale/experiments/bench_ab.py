@@ -437,12 +437,11 @@ def main():
     nbytes = sum(getattr(tissue, k).nbytes for k in ("positions", "reference", "radius", "layer", "mobile",
                                                      "bond_ptr", "bond_nbr", "bond_rest", "order"))
     nbytes_nl = nl.ptr.nbytes + nl.nbr.nbytes + nl.n_contact.nbytes + nl.x0.nbytes
-    from ab_models import sell
-    sl = sell.sell_layout(nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest)
+    sl = tissue._nlist.sell_list(tissue, False)  # the layout in use (contact rest), not a new one
     nbytes_sell = sl.sptr.nbytes + sl.snbr.nbytes + sl.agent.nbytes
     res["memory"] = {"tissue_arrays_gib": nbytes / 2 ** 30, "neighbour_list_gib": nbytes_nl / 2 ** 30,
                      "sell_copy_gib (contact rest; + srest in rest mode)": nbytes_sell / 2 ** 30,
-                     "sell_srest_gib (rest mode 'initial' only)": sl.srest.nbytes / 2 ** 30,
+                     "sell_srest_gib (rest mode 'initial' only)": sl.n_entries * 8 / 2 ** 30,
                      "process_peak_rss_gib (incl. seeding and cKDTree transients)":
                          resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20}
     res["machine"]["loadavg_at_end"] = os.getloadavg()
