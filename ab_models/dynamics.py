@@ -43,7 +43,7 @@ class NeighbourList:
         self._sell = {}  # entry_rest -> sell.SellList, built on first use (sell_list)
 
     def sell_list(self, tissue, entry_rest):
-        """SELL-4 copy of this list (``ab_models.sell``), with the bond rest lengths if
+        """SELL copy of this list (``ab_models.sell``), with the bond rest lengths if
         ``entry_rest``; built on first use and kept until the list is rebuilt."""
         sl = self._sell.get(entry_rest)
         if sl is None:
@@ -119,7 +119,7 @@ def volumetric_terms(tissue, field):
 
 def _kernel_call(tissue, field, nl, out, stats, v, mobile):
     """Forces into out with the fastest kernel for the case: uniform radius and one
-    coefficient set without the volumetric term on the SELL-4 list (``ab_models.sell``),
+    coefficient set without the volumetric term on the SELL list (``ab_models.sell``),
     with it ``kernels.forces_nl_fast_rest`` (rest length "initial"), else ``kernels.forces_nl``.
     Returns the per-chunk integrator sums (NCHUNK,6) if ``stats``."""
     table = field.pair_table(nl.n_layers)
@@ -127,8 +127,8 @@ def _kernel_call(tissue, field, nl, out, stats, v, mobile):
     if nl.uniform and table.shape[0] == 1 and not field.volumetric:
         sl = nl.sell_list(tissue, not field.contact_rest)
         rest = 2.0 * float(tissue.radius[0]) if field.contact_rest else sl.srest
-        sell.forces_sell(tissue.positions, tissue.radius, sl.sptr, sl.snbr, rest, sl.agent, sl.window, table, field.B,
-                         field.compress, stats, v, mobile, nl.x0, out, part)
+        sell.forces_sell(tissue.positions, tissue.radius, sl.sptr, sl.snbr, rest, sl.agent, sl.window, sl.lanes, table,
+                         field.B, field.compress, stats, v, mobile, nl.x0, out, part)
         return part
     kern = kernels.forces_nl
     if nl.uniform and table.shape[0] == 1 and not field.contact_rest:

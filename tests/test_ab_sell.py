@@ -1,7 +1,8 @@
-"""SELL-4 neighbour-list copy and its kernel (ab_models.sell): layout invariants, forces
-against the NumPy reference in both rest-length modes and with compressed bonds, bitwise
-independence of the thread count, the block layout changing round-off only, integrator
-sums, the routing in ab_models.dynamics and a new layout with a rebuilt list."""
+"""SELL neighbour-list copy and its kernel (ab_models.sell, sell_ir): layout invariants, forces
+against the NumPy reference in both rest-length modes and with compressed bonds, at the
+host's lane width and the other one, bitwise independence of the thread count and of the
+block layout, integrator sums, the routing in ab_models.dynamics and a new layout with a
+rebuilt list."""
 import numba
 import numpy as np
 import pytest
@@ -14,13 +15,14 @@ from ab_models.dynamics import neighbour_list
 MEDIA = np.array([0.05, 0, 0, 0, 0, 180.0])
 
 
-def _tissue(rest_length="contact", seed=7):
+def _tissue(rest_length="contact", seed=7, isolated=True):
     """Uniform-radius Poisson-disc block squeezed by 8 % and perturbed (bonds stretched and
     compressed, many non-bonded overlaps), plus one isolated agent far away (a row without
-    entries); the agent count is not a multiple of 4."""
+    entries); the agent count is not a multiple of 4 (so the last block has padding lanes)."""
     p = ab.seed_poisson_disc(None, [0, 0, 0], [0.3] * 3, 1.73 * 0.015, seed=seed)
     p = 0.92 * p + np.random.default_rng(seed).normal(0, 0.002, p.shape)
-    p = np.vstack([p, [[1.0, 1.0, 1.0]]])
+    if isolated:
+        p = np.vstack([p, [[1.0, 1.0, 1.0]]])
     if len(p) % 4 == 0:
         p = p[1:]
     t = ab.make_tissue(p, 0.015, cutoff=1.5, rest_length=rest_length)
@@ -33,22 +35,24 @@ def _decode(sl, m):
     """Each agent's SELL row as (neighbours, bonded flags), lanes read back column-major."""
     rows = {}
     for b in range(len(sl.sptr) - 1):
-        width = (sl.sptr[b + 1] - sl.sptr[b]) // sell.LANES
-        for lane in range(sell.LANES):
-            q = b * sell.LANES + lane
+        width = (sl.sptr[b + 1] - sl.sptr[b]) // sl.lanes
+        for lane in range(sl.lanes):
+            q = b * sl.lanes + lane
             if q >= m:
                 continue
-            e = sl.sptr[b] + np.arange(width) * sell.LANES + lane
+            e = sl.sptr[b] + np.arange(width) * sl.lanes + lane
             jj = sl.snbr[e].astype(np.int64)
             rows[int(sl.agent[q])] = (np.where(jj >= 0, jj, ~jj), jj >= 0, e)
     return rows
 
 
-def test_layout_holds_every_row_in_order():
+@pytest.mark.parametrize("lanes", [4, 8])
+def test_layout_holds_every_row_in_order(lanes):
     t = _tissue()
     nl = neighbour_list(t)
     m = t.n_agents
-    sl = sell.sell_layout(nl.ptr, nl.nbr, t.bond_ptr, t.bond_rest)
+    sl = sell.sell_layout(nl.ptr, nl.nbr, t.bond_ptr, t.bond_rest, lanes=lanes)
+    assert sl.lanes == lanes and len(sl.agent) % lanes == 0 and np.all(sl.sptr % lanes == 0)
     assert sorted(sl.agent[:m]) == list(range(m))                      # every agent in exactly one lane
     assert np.sum(nl.n_contact) > 0 and sl.n_entries < 1.1 * nl.n_entries     # repulsion-only entries; little padding
     assert np.all(sl.agent // sell.WINDOW == np.minimum(np.arange(len(sl.agent)), m - 1) // sell.WINDOW)
@@ -61,8 +65,10 @@ def test_layout_holds_every_row_in_order():
         assert np.all(j[n:] == i) and np.all(bonded[:nb]) and not np.any(bonded[nb:n])
         assert np.array_equal(sl.srest[e[:nb]], t.bond_rest[t.bond_ptr[i]:t.bond_ptr[i + 1]])
     assert len(rows[m - 1][0]) == 0 or np.all(rows[m - 1][0] == m - 1)  # the isolated agent (last in its window)
-    with pytest.raises(ValueError, match="multiple of 4"):
-        sell.sell_layout(nl.ptr, nl.nbr, t.bond_ptr, window=6)
+    with pytest.raises(ValueError, match=f"multiple of {lanes}"):
+        sell.sell_layout(nl.ptr, nl.nbr, t.bond_ptr, window=lanes + 2, lanes=lanes)
+    with pytest.raises(ValueError, match="lanes must be 4 or 8"):
+        sell.sell_layout(nl.ptr, nl.nbr, t.bond_ptr, lanes=6)
 
 
 @pytest.mark.parametrize("rest_length", ["contact", "initial"])
@@ -80,14 +86,18 @@ def test_forces_match_reference(rest_length, compression):
     assert np.all(f[-1] == 0.0) or np.abs(f[-1]).max() <= 1e-12 * np.abs(f0).max()
 
 
-def _run(t, sl, field, v, window_threads):
+def _run(t, sl, field, v, threads, kernel=sell.forces_sell, rest=None, compress=False):
     m = t.n_agents
     out = np.empty((m, 3))
     part = np.zeros((kernels.NCHUNK, 6))
-    numba.set_num_threads(window_threads)
-    sell.forces_sell(t.positions, t.radius, sl.sptr, sl.snbr, 2 * float(t.radius[0]), sl.agent, sl.window,
-                     field.pair_table(1),
-                     field.B, False, True, v, np.ascontiguousarray(t.mobile), t._nlist.x0, out, part)
+    nt = numba.get_num_threads()
+    numba.set_num_threads(threads)
+    try:
+        kernel(t.positions, t.radius, sl.sptr, sl.snbr, 2 * float(t.radius[0]) if rest is None else rest, sl.agent,
+               sl.window, sl.lanes, field.pair_table(1), field.B, compress, True, v, np.ascontiguousarray(t.mobile),
+               t._nlist.x0, out, part)
+    finally:
+        numba.set_num_threads(nt)
     return out, part
 
 
@@ -98,20 +108,16 @@ def test_bitwise_independent_of_threads_and_layout_and_sums_match_csr_kernel():
     m = t.n_agents
     v = np.random.default_rng(0).normal(0, 1, (m, 3))
     nt = numba.get_num_threads()
-    try:
-        res = {}
-        for window in (4, sell.WINDOW, 1024):
-            sl = sell.sell_layout(nl.ptr, nl.nbr, t.bond_ptr, window=window)
-            for threads in sorted({1, nt}):
-                res[window, threads] = _run(t, sl, field, v, threads)
-    finally:
-        numba.set_num_threads(nt)
+    res = {}
+    for window in (sell.LANES, sell.WINDOW, 1024):
+        sl = sell.sell_layout(nl.ptr, nl.nbr, t.bond_ptr, window=window)
+        for threads in sorted({1, nt}):
+            res[window, threads] = _run(t, sl, field, v, threads)
     f_ref = res[sell.WINDOW, 1][0]
     for (window, threads), (f, part) in res.items():
         assert np.array_equal(f, res[window, 1][0]) and np.array_equal(part, res[window, 1][1])  # any thread count
-        # each agent sums its own row in order; the block width (its padding) only changes how
-        # LLVM's unrolled partial sums are combined
-        assert np.abs(f - f_ref).max() <= 1e-14 * np.abs(f_ref).max()
+        # each lane sums its own row in order: the block an agent sits in does not matter
+        assert np.array_equal(f, f_ref)
     out = np.empty((m, 3))
     part = np.zeros((kernels.NCHUNK, 6))
     kernels.forces_nl_fast(t.positions, t.radius, nl.ptr, nl.nbr, t.bond_ptr, t.bond_rest, t.layer, field.pair_table(1),
@@ -120,6 +126,47 @@ def test_bitwise_independent_of_threads_and_layout_and_sums_match_csr_kernel():
     assert np.abs(out - f_ref).max() <= 1e-13 * np.abs(out).max()
     s_csr, s_sell = kernels.reduce_parts(part), kernels.reduce_parts(res[sell.WINDOW, 1][1])
     assert np.allclose(s_sell, s_csr, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("rest_length", ["contact", "initial"])
+def test_other_lane_width_matches_reference_and_host_width(rest_length):
+    """The width the host does not use (4 with AVX-512, else 8) through compile_forces_sell:
+    the same forces as the host width, to 1e-12 of the NumPy reference, with compression."""
+    other = 4 if sell.LANES == 8 else 8
+    t = _tissue(rest_length)
+    field = ab.ForceField(MEDIA, rest_length="contact" if rest_length == "contact" else "tissue",
+                          bond_compression="odd")
+    nl = neighbour_list(t)
+    v = np.random.default_rng(1).normal(0, 1, (t.n_agents, 3))
+    brest = t.bond_rest if rest_length == "initial" else None
+    got = {}
+    for lanes, kernel in ((sell.LANES, sell.forces_sell), (other, sell.compile_forces_sell(other))):
+        sl = sell.sell_layout(nl.ptr, nl.nbr, t.bond_ptr, brest, lanes=lanes)
+        got[lanes] = _run(t, sl, field, v, numba.get_num_threads(), kernel, sl.srest, True)
+    assert np.array_equal(got[4][0], got[8][0])   # one vector op per entry in either width: same IEEE results
+    f0 = ref.interaction_forces_np(t.positions, t.radius, t.bonds(), MEDIA,
+                                   rest_length=None if brest is None else t.bond_rest_pairs(), compress=True)
+    assert np.abs(got[other][0] - f0).max() <= 1e-12 * np.abs(f0).max()
+    sl4 = sell.sell_layout(nl.ptr, nl.nbr, t.bond_ptr, brest, lanes=other)
+    with pytest.raises(ValueError, match="lane count"):
+        _run(t, sl4, field, v, 1, sell.forces_sell, sl4.srest, True)
+
+
+@pytest.mark.parametrize("lanes", [4, 8])
+def test_padding_lanes_of_the_last_block_store_nothing(lanes):
+    """The last block's padding lanes repeat a real agent (with no entries): its force must
+    be the real lane's, not the padding lane's zero."""
+    t = _tissue(isolated=False)
+    field = ab.ForceField(MEDIA)
+    nl = neighbour_list(t)
+    sl = sell.sell_layout(nl.ptr, nl.nbr, t.bond_ptr, lanes=lanes)
+    last = int(sl.agent[-1])
+    assert t.n_agents % lanes and np.all(sl.agent[t.n_agents:] == last)
+    v = np.zeros((t.n_agents, 3))
+    f, _ = _run(t, sl, field, v, 1, sell.compile_forces_sell(lanes))
+    f0 = ref.interaction_forces_np(t.positions, t.radius, t.bonds(), MEDIA)
+    assert np.abs(f0[last]).max() > 1e-3 * np.abs(f0).max()
+    assert np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
 
 
 def test_rebuilt_list_gets_a_new_layout():

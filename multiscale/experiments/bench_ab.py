@@ -230,7 +230,7 @@ def bench_half_and_step(tissue, field):
             full()
         finally:
             numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
-    # (i) the SELL-4 layout (both rest-length modes) and kernel
+    # (i) the SELL layout (both rest-length modes) and kernel
     from ab_models import sell
     t = time.perf_counter()
     sl = sell.sell_layout(nl.ptr, nl.nbr, tissue.bond_ptr)
@@ -243,12 +243,12 @@ def bench_half_and_step(tissue, field):
     s0 = 2.0 * float(tissue.radius[0])
 
     def sellk():
-        sell.forces_sell(tissue.positions, tissue.radius, sl.sptr, sl.snbr, s0, sl.agent, sl.window, table, field.B,
-                         False, True, v, mob, nl.x0, f5, part5)
+        sell.forces_sell(tissue.positions, tissue.radius, sl.sptr, sl.snbr, s0, sl.agent, sl.window, sl.lanes, table,
+                         field.B, False, True, v, mob, nl.x0, f5, part5)
 
     def sell_initial():
-        sell.forces_sell(tissue.positions, tissue.radius, slr.sptr, slr.snbr, slr.srest, slr.agent, slr.window, table,
-                         field.B, True, True, v, mob, nl.x0, f3, part)
+        sell.forces_sell(tissue.positions, tissue.radius, slr.sptr, slr.snbr, slr.srest, slr.agent, slr.window,
+                         slr.lanes, table, field.B, True, True, v, mob, nl.x0, f3, part)
     for fn in (full, halfk, step_fused, step_two_pass, full_initial, vol_terms, full_vol, floor, full_one_thread, sellk,
                sell_initial):
         fn()
