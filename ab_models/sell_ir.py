@@ -35,13 +35,18 @@ _I32 = ir.IntType(32)
 _I64 = ir.IntType(64)
 
 
+def host_features():
+    """The CPU features Numba compiles for: NUMBA_CPU_FEATURES if set, else the host's
+    (as numba.core.codegen does; NUMBA_CPU_NAME alone keeps the host's features)."""
+    if config.CPU_FEATURES is not None:
+        return config.CPU_FEATURES
+    llvm.initialize_native_target()
+    return llvm.get_host_cpu_features().flatten()
+
+
 def host_lanes():
     """Lanes per SELL block for the compile target: 8 with AVX-512F, else 4."""
-    feats = config.CPU_FEATURES if config.CPU_NAME else None
-    if feats is None:
-        llvm.initialize_native_target()
-        feats = llvm.get_host_cpu_features().flatten()
-    return 8 if "+avx512f" in feats else 4
+    return 8 if "+avx512f" in host_features().split(",") else 4
 
 
 class _Vec:

@@ -3,6 +3,11 @@ against the NumPy reference in both rest-length modes and with compressed bonds,
 host's lane width and the other one, bitwise independence of the thread count and of the
 block layout, integrator sums, the routing in ab_models.dynamics and a new layout with a
 rebuilt list."""
+import os
+import pathlib
+import subprocess
+import sys
+
 import numba
 import numpy as np
 import pytest
@@ -179,3 +184,42 @@ def test_rebuilt_list_gets_a_new_layout():
     assert t._nlist is not old and t._nlist._sell[False] is not old._sell[False]
     f0 = ref.interaction_forces_np(t.positions, t.radius, t.bonds(), MEDIA)
     assert np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
+
+
+HASWELL = ("+64bit,+avx,+avx2,+bmi,+bmi2,+cmov,+cx16,+cx8,+f16c,+fma,+fsgsbase,+fxsr,+lzcnt,+mmx,+movbe,+pclmul,"
+           "+popcnt,+rdrnd,+sahf,+sse,+sse2,+sse3,+sse4.1,+sse4.2,+ssse3,+xsave,+xsaveopt")
+_AVX2_SCRIPT = """
+import sys
+import numpy as np
+from ab_models import sell
+c = np.load(sys.argv[1])
+sl = sell.sell_layout(c["ptr"], c["nbr"], c["bptr"])
+m = len(c["pos"])
+out = np.empty((m, 3))
+part = np.zeros((64, 6))
+sell.forces_sell(c["pos"], c["rad"], sl.sptr, sl.snbr, 2 * float(c["rad"][0]), sl.agent, sl.window, sl.lanes,
+                 c["coef"], float(c["b"]), False, True, np.zeros((m, 3)), c["mobile"], c["pos"], out, part)
+asm = "".join(sell.forces_sell.inspect_asm().values())
+err = np.abs(out - c["f0"]).max() / np.abs(c["f0"]).max()
+print("lanes", sl.lanes, "zmm", "zmm" in asm, "ymm", "ymm" in asm, "err", err)
+"""
+
+
+def test_avx2_target_runs_four_lanes_and_matches_reference(tmp_path):
+    """A compile target without AVX-512 (an AVX2 machine's NUMBA_CPU_NAME / NUMBA_CPU_FEATURES,
+    in a fresh process with its own Numba cache): 4 lanes, 256-bit code only, forces within
+    1e-12 of the NumPy reference."""
+    t = _tissue()
+    nl = neighbour_list(t)
+    field = ab.ForceField(MEDIA)
+    f0 = ref.interaction_forces_np(t.positions, t.radius, t.bonds(), MEDIA)
+    np.savez(tmp_path / "case.npz", pos=t.positions, rad=t.radius, ptr=nl.ptr, nbr=nl.nbr, bptr=t.bond_ptr,
+             coef=field.pair_table(1), b=field.B, mobile=np.ascontiguousarray(t.mobile), f0=f0)
+    env = dict(os.environ, NUMBA_CPU_NAME="haswell", NUMBA_CPU_FEATURES=HASWELL,
+               NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"))
+    r = subprocess.run([sys.executable, "-c", _AVX2_SCRIPT, str(tmp_path / "case.npz")], env=env, text=True,
+                       capture_output=True, timeout=900, cwd=pathlib.Path(__file__).resolve().parents[1])
+    assert r.returncode == 0, r.stderr[-3000:]
+    words = r.stdout.split()
+    assert words[:6] == ["lanes", "4", "zmm", "False", "ymm", "True"], r.stdout
+    assert float(words[7]) <= 1e-12, r.stdout
