@@ -105,38 +105,40 @@ def neighbour_list(tissue):
 NO_VOLUMETRIC = np.zeros((1, 10))
 
 
-def volumetric_terms(tissue, field):
+def volumetric_terms(tissue, field, sl=None):
     """(M,10) per-agent terms of the volumetric energy (``ab_models.volumetric.agent_terms``)
-    at the current positions, or a dummy (1,10) array if the field has none."""
+    at the current positions, or a dummy (1,10) array if the field has none; from the SELL
+    layout sl (``sell.volumetric_terms_sell``) if given, else from the bond CSR."""
     if not field.volumetric:
         return NO_VOLUMETRIC
     q = tissue._vol_q
     if q is None or q.shape[0] != tissue.n_agents:
         q = tissue._vol_q = np.empty((tissue.n_agents, 10))
-    return volumetric.agent_terms(tissue.positions, tissue.reference, tissue.bond_ptr, tissue.bond_nbr,
-                                  field.volume_modulus, field.agent_volume, tissue.images, out=q)
+    if sl is None:
+        return volumetric.agent_terms(tissue.positions, tissue.reference, tissue.bond_ptr, tissue.bond_nbr,
+                                      field.volume_modulus, field.agent_volume, tissue.images, out=q)
+    sell.volumetric_terms_sell(tissue.positions, tissue.reference, sl.sptr, sl.snbr, sl.agent, sl.lanes,
+                               float(field.volume_modulus) * float(field.agent_volume), volumetric.SPAN_MIN, q)
+    return volumetric.mirror_image_terms(q, tissue.images)
 
 
 def _kernel_call(tissue, field, nl, out, stats, v, mobile):
     """Forces into out with the fastest kernel for the case: uniform radius and one
-    coefficient set without the volumetric term on the SELL list (``ab_models.sell``),
-    with it ``kernels.forces_nl_fast_rest`` (rest length "initial"), else ``kernels.forces_nl``.
-    Returns the per-chunk integrator sums (NCHUNK,6) if ``stats``."""
+    coefficient set on the SELL list (``ab_models.sell``; the volumetric terms from it too),
+    else ``kernels.forces_nl``. Returns the per-chunk integrator sums (NCHUNK,6) if ``stats``."""
     table = field.pair_table(nl.n_layers)
     part = np.zeros((kernels.NCHUNK, 6))
-    if nl.uniform and table.shape[0] == 1 and not field.volumetric:
+    if nl.uniform and table.shape[0] == 1:
         sl = nl.sell_list(tissue, not field.contact_rest)
         rest = 2.0 * float(tissue.radius[0]) if field.contact_rest else sl.srest
+        q, ref = (volumetric_terms(tissue, field, sl), tissue.reference) if field.volumetric else (None, None)
         sell.forces_sell(tissue.positions, tissue.radius, sl.sptr, sl.snbr, rest, sl.agent, sl.window, sl.lanes, table,
-                         field.B, field.compress, stats, v, mobile, nl.x0, out, part)
+                         field.B, field.compress, stats, v, mobile, nl.x0, q, ref, out, part)
         return part
-    kern = kernels.forces_nl
-    if nl.uniform and table.shape[0] == 1 and not field.contact_rest:
-        kern = kernels.forces_nl_fast_rest
     q = volumetric_terms(tissue, field)
-    kern(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest, tissue.layer, table,
-         int(nl.n_layers), field.B, field.contact_rest, field.compress, field.volumetric, q, tissue.reference,
-         nl.uniform, stats, v, mobile, nl.x0, out, part)
+    kernels.forces_nl(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest,
+                      tissue.layer, table, int(nl.n_layers), field.B, field.contact_rest, field.compress,
+                      field.volumetric, q, tissue.reference, nl.uniform, stats, v, mobile, nl.x0, out, part)
     return part
 
 

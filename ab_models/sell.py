@@ -13,12 +13,13 @@ count from agent to agent. Here the lanes of a vector belong to LANES agents ins
   index (the kernel gives such an entry exactly zero force);
 * a bond entry is the neighbour index j >= 0, a non-bonded (repulsion-only) entry is ~j < 0.
 
-The kernel's loop over a block's entries is explicit vector IR (``sell_ir``): entry k of
+The kernels' loops over a block's entries are explicit vector IR (``sell_ir``): entry k of
 the C lanes is one vector. Each agent sums its own entries in their neighbour-list order,
 so its force does not depend on the thread count, the window or its block (bitwise).
 ``dynamics`` builds the layout with each neighbour list (on first use) and uses it for
-uniform radii, one coefficient set and no volumetric term; results/bench_ab.json has the
-timings against ``kernels.forces_nl_fast`` on the paper's vessel.
+uniform radii and one coefficient set, with or without the volumetric term (whose
+per-agent terms ``volumetric_terms_sell`` computes from the rows' bond entries);
+results/bench_ab.json has the timings against the CSR kernels on the paper's vessel.
 """
 import functools
 import types as pytypes
@@ -120,49 +121,71 @@ def sell_layout(ptr, nbr, bptr, brest=None, window=WINDOW, lanes=LANES):
 
 
 _block_forces = sell_ir.block_forces(LANES)
+_block_terms = sell_ir.block_volumetric_terms(LANES)
 
 
-def _forces_sell(pos, rad, sptr, snbr, srest, agent, window, lanes, coef, b, compress, stats, v, mobile, x0, out,
-                 part):
-    """forces_nl_fast / forces_nl_fast_rest (without the volumetric term) on a SellList:
-    uniform radius, one coefficient set; srest the SellList's srest (each bond's rest
-    length, mode "initial") or the float 2 r (rest length r_i + r_j, the paper's mode);
-    window and lanes the SellList's (lanes must be the kernel's LANES).
-    Forces (N) into out (M,3) C-contiguous; with ``stats`` the integrator sums per chunk into
-    part (NCHUNK,6) (``kernels.reduce_parts``), in a second pass over the chunk's agents (chunks
-    are whole windows, so a chunk's blocks hold exactly the agents of a range).
-    Per entry (``sell_ir._pair_sums``): j >= 0 a bond, ~j a repulsion-only entry (bond term
-    masked off); Hertz repulsion once overlapping, the polynomial bond force (eq. 2) in
-    tension (or in compression with ``compress``); the clamps give exactly zero outside
-    their ranges, as in forces_nl_fast."""
+@njit(cache=True)
+def _blocks_per_chunk(nblk, window, lanes):
+    """Blocks per chunk of the NCHUNK chunks: whole windows, so that chunk c's blocks hold
+    exactly the agents of a contiguous range."""
+    wb = window // lanes
+    return (nblk + NCHUNK * wb - 1) // (NCHUNK * wb) * wb
+
+
+def _forces_sell(pos, rad, sptr, snbr, srest, agent, window, lanes, coef, b, compress, stats, v, mobile, x0, q,
+                 ref, out, part):
+    """forces_nl_fast / forces_nl_fast_rest on a SellList: uniform radius, one coefficient
+    set; srest the SellList's srest (each bond's rest length, mode "initial") or the float
+    2 r (rest length r_i + r_j, the paper's mode); window and lanes the SellList's (lanes
+    must be the kernel's LANES); q (M,10) ``volumetric.agent_terms`` and ref (M,3) the
+    reference positions (mm) for the volumetric term, or both None (without it; a
+    specialisation of its own). Forces (N) into out (M,3); with ``stats`` the integrator
+    sums per chunk into part (NCHUNK,6) (``kernels.reduce_parts``), in a second pass over
+    the chunk's agents. Per entry (``sell_ir._pair_sums``): j >= 0 a bond, ~j a
+    repulsion-only entry (bond term masked off); Hertz repulsion once overlapping, the
+    polynomial bond force (eq. 2) in tension (or in compression with ``compress``); the
+    clamps give exactly zero outside their ranges, as in forces_nl_fast. 2D arrays
+    C-contiguous."""
     if lanes != LANES:
         raise ValueError("forces_sell: the layout's lane count differs from the kernel's")
     m = pos.shape[0]
-    pf = pos.reshape(-1)  # flat (3M,) views: row j at 3 j
-    of = out.reshape(-1)
     nblk = sptr.shape[0] - 1
-    wb = window // LANES  # chunks of whole windows: chunk c owns the agents of its slots
-    size = (nblk + NCHUNK * wb - 1) // (NCHUNK * wb) * wb
+    size = _blocks_per_chunk(nblk, window, LANES)
     s0, rh, ss0, kh, c0, c1, c2, c3, c4, c5 = uniform_pair_constants(rad, coef, b)  # rh: effective radius r/2
     lo = -1e300 if compress else 0.0
     cs = (s0, rh, ss0, kh, c0, c1, c2, c3, c4, c5, C3PI * rh, C36PI * rh, C27PI2 * rh * rh, lo)
     for c in prange(NCHUNK):
         for blk in range(c * size, min(nblk, (c + 1) * size)):
-            _block_forces(pf, snbr, srest, agent, of, blk * LANES, m, sptr[blk], sptr[blk + 1], cs)
+            _block_forces(pos, snbr, srest, agent, out, blk * LANES, m, sptr[blk], sptr[blk + 1], cs, ref, q)
         if stats:
             _chunk_stats(min(m, c * size * LANES), min(m, (c + 1) * size * LANES), pos, v, mobile, x0, out, part, c)
 
 
+def _volumetric_terms_sell(pos, ref, sptr, snbr, agent, lanes, kv, span_min, out):
+    """``volumetric.agent_terms`` without the images' step, on a SellList (its bond entries:
+    each row's bonds in bond-CSR order): out (M,10); kv = K V (N mm), span_min
+    ``volumetric.SPAN_MIN``."""
+    if lanes != LANES:
+        raise ValueError("volumetric_terms_sell: the layout's lane count differs from the kernel's")
+    m = pos.shape[0]
+    nblk = sptr.shape[0] - 1
+    for blk in prange(nblk):
+        _block_terms(pos, ref, snbr, agent, out, blk * LANES, m, sptr[blk], sptr[blk + 1], kv, span_min)
+
+
 _KERNEL_OPTIONS = dict(parallel=True, fastmath=FASTMATH, error_model="numpy")
 forces_sell = njit(cache=True, **_KERNEL_OPTIONS)(_forces_sell)
+volumetric_terms_sell = njit(cache=True, **_KERNEL_OPTIONS)(_volumetric_terms_sell)
 
 
 @functools.lru_cache(maxsize=None)
-def compile_forces_sell(lanes):
-    """forces_sell for SELL-``lanes`` layouts (4 or 8), compiled on first call (kept for the
-    process, not in Numba's disk cache): the lane width the host does not use (tests run both)."""
+def compile_sell_kernels(lanes):
+    """(forces_sell, volumetric_terms_sell) for SELL-``lanes`` layouts (4 or 8), compiled on
+    first call (kept for the process, not in Numba's disk cache): the lane width the host
+    does not use (tests run both)."""
     if lanes == LANES:
-        return forces_sell
-    g = dict(globals(), LANES=lanes, _block_forces=sell_ir.block_forces(lanes))
-    fn = pytypes.FunctionType(_forces_sell.__code__, g, f"forces_sell_{lanes}", _forces_sell.__defaults__)
-    return njit(**_KERNEL_OPTIONS)(fn)
+        return forces_sell, volumetric_terms_sell
+    g = dict(globals(), LANES=lanes, _block_forces=sell_ir.block_forces(lanes),
+             _block_terms=sell_ir.block_volumetric_terms(lanes))
+    return tuple(njit(**_KERNEL_OPTIONS)(pytypes.FunctionType(f.__code__, g, f"{f.__name__}_{lanes}"))
+                 for f in (_forces_sell, _volumetric_terms_sell))

@@ -137,6 +137,12 @@ def agent_terms(positions, reference, bond_ptr, bond_nbr, modulus, agent_volume,
     if out is None:
         out = np.empty((positions.shape[0], 10))
     _terms(positions, reference, bond_ptr, bond_nbr, float(modulus) * float(agent_volume), out)
+    return mirror_image_terms(out, images)
+
+
+def mirror_image_terms(out, images):
+    """The image rows of out (M,10) set to their sources' mirrored values (module
+    docstring); images an ``ab_models.symmetry.Images`` or None. Returns out."""
     if images is not None and images.count:
         n, src, sg = images.n_real, images.src, images.sign
         q = out[src, :9].reshape(-1, 3, 3) * sg[:, :, None] * sg[:, None, :]

@@ -100,7 +100,7 @@ def _run(t, sl, field, v, threads, kernel=sell.forces_sell, rest=None, compress=
     try:
         kernel(t.positions, t.radius, sl.sptr, sl.snbr, 2 * float(t.radius[0]) if rest is None else rest, sl.agent,
                sl.window, sl.lanes, field.pair_table(1), field.B, compress, True, v, np.ascontiguousarray(t.mobile),
-               t._nlist.x0, out, part)
+               t._nlist.x0, None, None, out, part)
     finally:
         numba.set_num_threads(nt)
     return out, part
@@ -135,7 +135,7 @@ def test_bitwise_independent_of_threads_and_layout_and_sums_match_csr_kernel():
 
 @pytest.mark.parametrize("rest_length", ["contact", "initial"])
 def test_other_lane_width_matches_reference_and_host_width(rest_length):
-    """The width the host does not use (4 with AVX-512, else 8) through compile_forces_sell:
+    """The width the host does not use (4 with AVX-512, else 8) through compile_sell_kernels:
     the same forces as the host width, to 1e-12 of the NumPy reference, with compression."""
     other = 4 if sell.LANES == 8 else 8
     t = _tissue(rest_length)
@@ -145,7 +145,7 @@ def test_other_lane_width_matches_reference_and_host_width(rest_length):
     v = np.random.default_rng(1).normal(0, 1, (t.n_agents, 3))
     brest = t.bond_rest if rest_length == "initial" else None
     got = {}
-    for lanes, kernel in ((sell.LANES, sell.forces_sell), (other, sell.compile_forces_sell(other))):
+    for lanes, kernel in ((sell.LANES, sell.forces_sell), (other, sell.compile_sell_kernels(other)[0])):
         sl = sell.sell_layout(nl.ptr, nl.nbr, t.bond_ptr, brest, lanes=lanes)
         got[lanes] = _run(t, sl, field, v, numba.get_num_threads(), kernel, sl.srest, True)
     assert np.array_equal(got[4][0], got[8][0])   # one vector op per entry in either width: same IEEE results
@@ -168,10 +168,51 @@ def test_padding_lanes_of_the_last_block_store_nothing(lanes):
     last = int(sl.agent[-1])
     assert t.n_agents % lanes and np.all(sl.agent[t.n_agents:] == last)
     v = np.zeros((t.n_agents, 3))
-    f, _ = _run(t, sl, field, v, 1, sell.compile_forces_sell(lanes))
+    f, _ = _run(t, sl, field, v, 1, sell.compile_sell_kernels(lanes)[0])
     f0 = ref.interaction_forces_np(t.positions, t.radius, t.bonds(), MEDIA)
     assert np.abs(f0[last]).max() > 1e-3 * np.abs(f0).max()
     assert np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
+
+
+@pytest.mark.parametrize("rest_length", ["contact", "initial"])
+def test_volumetric_term_on_both_lane_widths(rest_length):
+    """The volumetric terms (Q_i, K V (J_i - 1) J_i) from the SELL rows equal
+    volumetric.agent_terms from the bond CSR (agents with < 3 bonds or a poor span give zero
+    rows in both), and the forces with the term match the NumPy reference, at both widths;
+    tissue_forces routes the term to the SELL kernels."""
+    from ab_models import volumetric
+    k_mod, v_agent = 0.4, 3.0e-5
+    t = _tissue(rest_length)
+    field = ab.ForceField(MEDIA, rest_length="contact" if rest_length == "contact" else "tissue",
+                          bond_compression="odd", volume_modulus=k_mod, agent_volume=v_agent)
+    t.positions[:] = t.reference @ np.array([[1.04, 0.02, 0.0], [0.0, 0.99, 0.01], [0.0, 0.0, 1.01]]).T
+    t.positions[:] += np.random.default_rng(5).normal(0, 0.001, t.positions.shape)
+    t.invalidate()
+    nl = neighbour_list(t)
+    q0 = volumetric.agent_terms(t.positions, t.reference, t.bond_ptr, t.bond_nbr, k_mod, v_agent)
+    zero = ~np.any(q0 != 0, axis=1)
+    assert 0 < zero.sum() < 0.2 * t.n_agents             # the isolated agent and a few poorly spanned ones
+    tb = t.bonds()
+    rest = t.radius[tb[:, 0]] + t.radius[tb[:, 1]] if rest_length == "contact" else t.bond_rest_pairs()
+    f0 = ref.interaction_forces_np(t.positions, t.radius, tb, MEDIA, rest_length=rest, compress=True,
+                                   volume_modulus=k_mod, agent_volume=v_agent, reference_positions=t.reference)
+    fb = ref.interaction_forces_np(t.positions, t.radius, tb, MEDIA, rest_length=rest, compress=True)
+    assert np.abs(f0 - fb).max() > 1e-2 * np.abs(f0).max()  # the term is there
+    brest = t.bond_rest if rest_length == "initial" else None
+    for lanes in (4, 8):
+        forces, terms = sell.compile_sell_kernels(lanes)
+        sl = sell.sell_layout(nl.ptr, nl.nbr, t.bond_ptr, brest, lanes=lanes)
+        q = np.full((t.n_agents, 10), np.nan)
+        terms(t.positions, t.reference, sl.sptr, sl.snbr, sl.agent, sl.lanes, k_mod * v_agent, volumetric.SPAN_MIN, q)
+        assert np.array_equal(~np.any(q != 0, axis=1), zero)
+        assert np.abs(q - q0).max() <= 1e-13 * np.abs(q0).max()
+        out = np.empty((t.n_agents, 3))
+        forces(t.positions, t.radius, sl.sptr, sl.snbr, 2 * float(t.radius[0]) if brest is None else sl.srest,
+               sl.agent, sl.window, sl.lanes, field.pair_table(1), field.B, True, False, np.zeros_like(out), t.mobile, nl.x0, q,
+               t.reference, out, np.zeros((kernels.NCHUNK, 6)))
+        assert np.abs(out - f0).max() <= 1e-12 * np.abs(f0).max()
+    f = ab.tissue_forces(t, field)
+    assert t._nlist._sell and np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
 
 
 def test_rebuilt_list_gets_a_new_layout():
@@ -198,7 +239,7 @@ m = len(c["pos"])
 out = np.empty((m, 3))
 part = np.zeros((64, 6))
 sell.forces_sell(c["pos"], c["rad"], sl.sptr, sl.snbr, 2 * float(c["rad"][0]), sl.agent, sl.window, sl.lanes,
-                 c["coef"], float(c["b"]), False, True, np.zeros((m, 3)), c["mobile"], c["pos"], out, part)
+                 c["coef"], float(c["b"]), False, True, np.zeros((m, 3)), c["mobile"], c["pos"], None, None, out, part)
 asm = "".join(sell.forces_sell.inspect_asm().values())
 err = np.abs(out - c["f0"]).max() / np.abs(c["f0"]).max()
 print("lanes", sl.lanes, "zmm", "zmm" in asm, "ymm", "ymm" in asm, "err", err)

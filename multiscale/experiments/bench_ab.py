@@ -28,9 +28,12 @@ step, without neighbour-list rebuilds (rebuilds are reported separately); how ma
 FIRE iterations took the fused path; (h) the traversal floor: forces_nl_fast's loop with
 the bond arithmetic removed (same loads, non-bonded rows, sums and stores; a diagnostic
 kernel defined here), i.e. what the loop costs before any force is computed, and the
-contact kernel on one thread (two-thread speed-up); (i) the SELL-4 kernel (ab_models.sell,
-what dynamics routes the uniform non-volumetric case to since session 6) in both rest-length
-modes, its layout build, and "force + step" with it (the headline figure). Items (f)-(i) are
+contact kernel on one thread (two-thread speed-up); (i) the SELL kernel (ab_models.sell,
+what dynamics routes the uniform-radius, one-coefficient-set case to) in both rest-length
+modes, its layout build, and "force + step" with it (the headline figure), and the shipped
+scenes' model (rest length "initial", compression, volumetric term) on SELL (the volumetric
+pass ab_models.sell.volumetric_terms_sell + the kernel with the term, what dynamics runs since
+session 7) against the CSR pass + forces_nl_fast_rest. Items (f)-(i) are
 timed in 7 interleaved blocks, each variant's time being the median over the blocks of its
 fastest of 5 calls in the block (the machine's run-to-run swings are larger than the differences
 between kernels; the minimum within a block drops transient slowdowns). CPU times (time.process_time, all threads) are given
@@ -244,19 +247,30 @@ def bench_half_and_step(tissue, field):
 
     def sellk():
         sell.forces_sell(tissue.positions, tissue.radius, sl.sptr, sl.snbr, s0, sl.agent, sl.window, sl.lanes, table,
-                         field.B, False, True, v, mob, nl.x0, f5, part5)
+                         field.B, False, True, v, mob, nl.x0, None, None, f5, part5)
 
     def sell_initial():
         sell.forces_sell(tissue.positions, tissue.radius, slr.sptr, slr.snbr, slr.srest, slr.agent, slr.window,
-                         slr.lanes, table, field.B, True, True, v, mob, nl.x0, f3, part)
+                         slr.lanes, table, field.B, True, True, v, mob, nl.x0, None, None, f3, part)
+    qbuf2 = np.empty((m, 10))
+
+    def sell_vol_terms():
+        sell.volumetric_terms_sell(tissue.positions, tissue.reference, slr.sptr, slr.snbr, slr.agent, slr.lanes,
+                                   vol_agent, volumetric.SPAN_MIN, qbuf2)
+
+    def sell_vol():
+        sell.forces_sell(tissue.positions, tissue.radius, slr.sptr, slr.snbr, slr.srest, slr.agent, slr.window,
+                         slr.lanes, table, field.B, True, True, v, mob, nl.x0, qbuf2, tissue.reference, f6, part)
+    f6 = np.empty((m, 3))
     for fn in (full, halfk, step_fused, step_two_pass, full_initial, vol_terms, full_vol, floor, full_one_thread, sellk,
-               sell_initial):
+               sell_initial, sell_vol_terms, sell_vol):
         fn()
     # each kernel right after the fused step (what precedes it in a FIRE iteration); the one-thread
     # run last (after it the pool's second thread has to wake up again)
     variants = {"full": full, "fused": step_fused, "sell": sellk, "fused2": step_fused, "initial": full_initial,
                 "fused3": step_fused, "sell_initial": sell_initial, "half": halfk, "two": step_two_pass,
-                "vol_terms": vol_terms, "vol": full_vol, "floor": floor, "one_thread": full_one_thread}
+                "vol_terms": vol_terms, "vol": full_vol, "sell_vol_terms": sell_vol_terms, "fused4": step_fused,
+                "sell_vol": sell_vol, "floor": floor, "one_thread": full_one_thread}
     res = {k: [] for k in variants}
     for _ in range(7):  # interleaved blocks: the same load for every variant; per block the fastest of 5
         for k, fn in variants.items():
@@ -281,7 +295,7 @@ def bench_half_and_step(tissue, field):
             "nl_fast_two_thread_speedup": med["one_thread"][0] / med["full"][0],
             "volumetric_terms_pass_s": med["vol_terms"][0],
             "nl_fast_rest_kernel_initial_rest_odd_volumetric_s": med["vol"][0],
-            "shipped_model_force_plus_step_s (volumetric pass + kernel + fused step)":
+            "shipped_model_force_plus_step_s (csr: volumetric pass + kernel + fused step)":
                 med["vol_terms"][0] + med["vol"][0] + med["fused"][0],
             "sell_layout_build_s (contact rest)": t_sell,
             "sell_layout_build_s (initial rest)": t_sell_rest,
@@ -292,7 +306,15 @@ def bench_half_and_step(tissue, field):
             "sell_kernel_initial_rest_odd_s": med["sell_initial"][0],
             "sell_initial_over_nl_fast_rest_time": med["sell_initial"][0] / med["initial"][0],
             "force_plus_step_s (sell kernel with sums + fused step, no rebuild)": med["sell"][0] + med["fused"][0],
-            "force_plus_step_cpu_s (sell)": med["sell"][1] + med["fused"][1]}
+            "force_plus_step_cpu_s (sell)": med["sell"][1] + med["fused"][1],
+            "sell_volumetric_terms_pass_s": med["sell_vol_terms"][0],
+            "sell_volumetric_terms_vs_csr_max_rel_diff": float(np.abs(qbuf2 - qbuf).max() / np.abs(qbuf).max()),
+            "sell_kernel_initial_rest_odd_volumetric_s": med["sell_vol"][0],
+            "sell_volumetric_vs_nl_fast_rest_max_rel_diff": float(np.abs(f6 - f3).max() / np.abs(f3).max()),
+            "shipped_model_force_plus_step_s (sell: volumetric pass + kernel + fused step; what dynamics runs)":
+                med["sell_vol_terms"][0] + med["sell_vol"][0] + med["fused"][0],
+            "shipped_model_sell_over_csr_time": (med["sell_vol_terms"][0] + med["sell_vol"][0] + med["fused"][0])
+                / (med["vol_terms"][0] + med["vol"][0] + med["fused"][0])}
 
 
 def main():
