@@ -165,6 +165,12 @@ class _KernelBuilder:
         return _Vec(self, self.b.call(self._gather, [self.addresses(base, row3, k), ir.Constant(_I32, 8),
                                                      self.const(1, self.vbool), ir.Constant(self.vf64, None)]))
 
+    def live_lanes(self, q, m):
+        """<lanes x i1>: lane l holds a real agent (q + l < m; the last block's padding lanes do not)."""
+        b = self.b
+        lane = b.add(self.splat(q, self.vi64), ir.Constant(self.vi64, list(range(self.n))))
+        return b.icmp_signed("<", lane, self.splat(m, self.vi64))
+
     def scatter(self, x, base, row3, k, mask):
         """base[3 row + k] = x on the lanes where mask is set."""
         self.b.call(self._scatter, [self.f64(x), self.addresses(base, row3, k), ir.Constant(_I32, 8), mask])
@@ -293,6 +299,11 @@ _F64_2D = types.Array(types.float64, 2, "C")
 _I32_1D = types.Array(types.int32, 1, "C")
 
 
+def _data(context, builder, sig, args, k):
+    """The data pointer of array argument k of an intrinsic call."""
+    return context.make_array(sig.args[k])(context, builder, args[k]).data
+
+
 def _is_none(t):
     return isinstance(t, (types.NoneType, types.Omitted))
 
@@ -317,7 +328,7 @@ def block_forces(lanes):
 
         def codegen(context, builder, sig, args):
             def data(k):
-                return context.make_array(sig.args[k])(context, builder, args[k]).data
+                return _data(context, builder, sig, args, k)
             kb = _KernelBuilder(builder, lanes)
             pf, sn, ag, of = data(0), data(1), data(3), data(4)
             rest = data(2) if isinstance(sig.args[2], types.Array) else None
@@ -332,8 +343,7 @@ def block_forces(lanes):
                 u10 = builder.mul(u, kb.const(10, kb.vi64))
                 vterm = (rf, qf, [kb.gather(rf, u3, k) for k in range(3)], [kb.gather(qf, u10, k) for k in range(9)])
             fx, fy, fz = _pair_sums(kb, pf, sn, rest, e0v, e1v, u, x, y, z, cs_, vterm)
-            lane = builder.add(kb.splat(qv, kb.vi64), ir.Constant(kb.vi64, list(range(lanes))))
-            live = builder.icmp_signed("<", lane, kb.splat(mv, kb.vi64))  # the last block's padding lanes
+            live = kb.live_lanes(qv, mv)
             for k, f in enumerate((fx, fy, fz)):
                 kb.scatter(f, of, u3, k, live)
             return context.get_dummy_value()
@@ -357,15 +367,14 @@ def block_volumetric_terms(lanes):
 
         def codegen(context, builder, sig, args):
             def data(k):
-                return context.make_array(sig.args[k])(context, builder, args[k]).data
+                return _data(context, builder, sig, args, k)
             kb = _KernelBuilder(builder, lanes)
             qv, mv, e0v, e1v = [context.cast(builder, args[k], sig.args[k], types.int64) for k in (5, 6, 7, 8)]
             kv_, smin = [context.cast(builder, args[k], sig.args[k], types.float64) for k in (9, 10)]
             u = builder.zext(kb.load(data(3), qv, kb.vi32), kb.vi64)
             u3 = builder.mul(u, kb.const(3, kb.vi64))
             vals = _volumetric_rows(kb, data(0), data(1), data(2), e0v, e1v, u3, kv_, smin)
-            lane = builder.add(kb.splat(qv, kb.vi64), ir.Constant(kb.vi64, list(range(lanes))))
-            live = builder.icmp_signed("<", lane, kb.splat(mv, kb.vi64))
+            live = kb.live_lanes(qv, mv)
             u10 = builder.mul(u, kb.const(10, kb.vi64))
             for k, val in enumerate(vals):
                 kb.scatter(val, data(4), u10, k, live)
