@@ -117,7 +117,8 @@ def volumetric_terms(tissue, field, sl=None):
     if sl is None:
         return volumetric.agent_terms(tissue.positions, tissue.reference, tissue.bond_ptr, tissue.bond_nbr,
                                       field.volume_modulus, field.agent_volume, tissue.images, out=q)
-    sell.volumetric_terms_sell(tissue.positions, tissue.reference, sl.sptr, sl.snbr, sl.agent, sl.lanes,
+    sell.volumetric_terms_sell(np.ascontiguousarray(tissue.positions), np.ascontiguousarray(tissue.reference),
+                               sl.sptr, sl.snbr, sl.agent, sl.lanes,
                                float(field.volume_modulus) * float(field.agent_volume), volumetric.SPAN_MIN, q)
     return volumetric.mirror_image_terms(q, tissue.images)
 
@@ -132,8 +133,12 @@ def _kernel_call(tissue, field, nl, out, stats, v, mobile):
         sl = nl.sell_list(tissue, not field.contact_rest)
         rest = 2.0 * float(tissue.radius[0]) if field.contact_rest else sl.srest
         q, ref = (volumetric_terms(tissue, field, sl), tissue.reference) if field.volumetric else (None, None)
-        sell.forces_sell(tissue.positions, tissue.radius, sl.sptr, sl.snbr, rest, sl.agent, sl.window, sl.lanes, table,
-                         field.B, field.compress, stats, v, mobile, nl.x0, q, ref, out, part)
+        res = out if out.flags.c_contiguous else np.empty_like(out, order="C")  # the SELL kernels take C arrays
+        sell.forces_sell(np.ascontiguousarray(tissue.positions), tissue.radius, sl.sptr, sl.snbr, rest, sl.agent,
+                         sl.window, sl.lanes, table, field.B, field.compress, stats, v, mobile, nl.x0, q,
+                         None if ref is None else np.ascontiguousarray(ref), res, part)
+        if res is not out:
+            out[:] = res
         return part
     q = volumetric_terms(tissue, field)
     kernels.forces_nl(tissue.positions, tissue.radius, nl.ptr, nl.nbr, tissue.bond_ptr, tissue.bond_rest,

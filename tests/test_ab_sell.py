@@ -215,6 +215,17 @@ def test_volumetric_term_on_both_lane_widths(rest_length):
     assert t._nlist._sell and np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
 
 
+def test_non_contiguous_arrays_take_the_sell_path_through_copies():
+    """The SELL kernels take C-contiguous arrays: tissue_forces copies other layouts in and out."""
+    t = _tissue()
+    field = ab.ForceField(MEDIA, volume_modulus=0.4, agent_volume=3.0e-5)
+    f_c = ab.tissue_forces(t, field)
+    t.positions = np.asfortranarray(t.positions)
+    t.reference = np.asfortranarray(t.reference)
+    out = np.asfortranarray(np.empty((t.n_agents, 3)))
+    assert ab.tissue_forces(t, field, out=out) is out and np.array_equal(out, f_c)
+
+
 def test_rebuilt_list_gets_a_new_layout():
     t = _tissue()
     field = ab.ForceField(MEDIA)
