@@ -55,6 +55,14 @@ def host_lanes():
     return 8 if "+avx512f" in host_features().split(",") else 4
 
 
+def _binary(op, reflected=False):
+    """A _Vec operator: the llvmlite builder's op (fadd, ...) on (self, other), or on
+    (other, self) for the reflected form (2.0 * v)."""
+    if reflected:
+        return lambda self, o: self._op(op, o, self)
+    return lambda self, o: self._op(op, self, o)
+
+
 class _Vec:
     """An LLVM <lanes x double> value; + - * / build fast-math instructions, Python floats
     become splat constants."""
@@ -67,29 +75,10 @@ class _Vec:
     def _op(self, name, x, y):
         return _Vec(self.kb, getattr(self.kb.b, name)(self.kb.f64(x), self.kb.f64(y), flags=FLAGS))
 
-    def __add__(self, o):
-        return self._op("fadd", self, o)
-
-    def __radd__(self, o):
-        return self._op("fadd", o, self)
-
-    def __sub__(self, o):
-        return self._op("fsub", self, o)
-
-    def __rsub__(self, o):
-        return self._op("fsub", o, self)
-
-    def __mul__(self, o):
-        return self._op("fmul", self, o)
-
-    def __rmul__(self, o):
-        return self._op("fmul", o, self)
-
-    def __truediv__(self, o):
-        return self._op("fdiv", self, o)
-
-    def __rtruediv__(self, o):
-        return self._op("fdiv", o, self)
+    __add__, __radd__ = _binary("fadd"), _binary("fadd", reflected=True)
+    __sub__, __rsub__ = _binary("fsub"), _binary("fsub", reflected=True)
+    __mul__, __rmul__ = _binary("fmul"), _binary("fmul", reflected=True)
+    __truediv__, __rtruediv__ = _binary("fdiv"), _binary("fdiv", reflected=True)
 
 
 class _KernelBuilder:
