@@ -17,7 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import CouplingError
-from .interpolation_kernels import apply_cell_xi, apply_cell_xi3, apply_rows8
+from .interpolation_kernels import apply_cell_xi3, apply_rows8
 from .locate import XI_TOL, CellLocator, require_inside
 from .mesh_checks import as_points
 from .trilinear import shape_functions
@@ -30,7 +30,8 @@ class TrilinearInterpolation:
     """W and where every point sits.
 
     matrix: csr_matrix (M,N); cells (E,8) int64; cell (M,) int64; xi (M,3) ∈ [0,1]³;
-    snap_distance (M,) mm (0 for points inside a cell, else how far they were projected).
+    snap_distance (M,) mm: how far each point was projected onto its cell (0 for points
+    inside a cell; a per-point result, not the ``snap_tolerance`` argument).
     """
 
     matrix: sp.csr_matrix
@@ -47,13 +48,16 @@ class TrilinearInterpolation:
         self._cell_u = np.ascontiguousarray(self.cell, dtype=dtype)
 
     @property
-    def shape(self):
+    def shape(self) -> tuple[int, int]:
+        """(M points, N FE nodes)."""
         return self.matrix.shape
 
     def apply(self, values: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """W · values. values (N,) or (N,C) (e.g. nodal displacement mm) → (M,) or (M,C).
 
-        Numba, parallel over points; equal to ``matrix @ values`` to rounding."""
+        Three columns: Numba, parallel over points, weights formed from (cell, ξ) on the fly;
+        other column counts: scipy's ``matrix @ values``. Both equal ``matrix @ values``
+        to rounding. out: optional C-contiguous float64 (M,C) buffer, returned."""
         v = np.asarray(values, dtype=np.float64)
         squeeze = v.ndim == 1
         v2 = np.ascontiguousarray(v.reshape(v.shape[0], -1))
@@ -65,8 +69,8 @@ class TrilinearInterpolation:
             raise CouplingError(f"out must be a C-contiguous float64 array of shape {(self.cell.shape[0], v2.shape[1])}")
         if v2.shape[1] == 3:
             apply_cell_xi3(self._cells_u, self._cell_u, self.xi, v2, out)
-        else:
-            apply_cell_xi(self._cells_u, self._cell_u, self.xi, v2, out)
+        else:  # any other column count: scipy's CSR product (same weights, same summation order)
+            out[...] = self.matrix @ v2
         return out[:, 0] if squeeze else out
 
 
@@ -81,20 +85,18 @@ def _matrix(cells, cell, xi, n_nodes) -> sp.csr_matrix:
 def build_interpolation(nodes, cells, points, *, outside: str = "raise", snap_tolerance: float | None = None,
                         xi_tol: float = XI_TOL, orientation: str = "consistent",
                         locator: CellLocator | None = None, what: str = "points",
-                        snap_distance: float | None = None) -> TrilinearInterpolation:
+                        **unexpected) -> TrilinearInterpolation:
     """Locate points (M,3) mm in the hex mesh (nodes (N,3) mm, cells (E,8) dolfinx order)
-    and assemble W.
+    and assemble W (M,N).
 
     outside="raise" (default): any point outside every cell raises CouplingError (naming how
     many and where), unless snap_tolerance (mm) is given, in which case points within that
     distance of a cell are first projected onto its nearest point. outside="snap" is the
     same with snap_tolerance required. A mesh and points that do not overlap always raise.
-    ``snap_distance`` is an alias of ``snap_tolerance``.
+    locator: a :class:`CellLocator` of the same mesh to reuse (nodes, cells, xi_tol and
+    orientation are then ignored); what: the name of the points in error messages.
     """
-    if snap_distance is not None:
-        if snap_tolerance is not None and snap_tolerance != snap_distance:
-            raise CouplingError("give snap_tolerance or its alias snap_distance, not both")
-        snap_tolerance = snap_distance
+    _reject_unexpected(unexpected)
     if outside not in OUTSIDE_POLICIES:
         raise CouplingError(f"outside must be one of {OUTSIDE_POLICIES}, got {outside!r}")
     if outside == "snap" and snap_tolerance is None:
@@ -108,6 +110,18 @@ def build_interpolation(nodes, cells, points, *, outside: str = "raise", snap_to
     require_inside(cell, pts, what, loc)
     W = _matrix(loc.cells, cell, xi, loc.nodes.shape[0])
     return TrilinearInterpolation(W, loc.cells, cell, np.ascontiguousarray(xi), dist)
+
+
+def _reject_unexpected(unexpected: dict) -> None:
+    """TypeError for keyword arguments build_interpolation does not take (``snap_distance``,
+    the old name of ``snap_tolerance``, says so)."""
+    if not unexpected:
+        return
+    name = sorted(unexpected)[0]
+    if name == "snap_distance":
+        raise TypeError("build_interpolation() no longer takes snap_distance: pass the largest projection "
+                        "distance (mm) as snap_tolerance=")
+    raise TypeError(f"build_interpolation() got an unexpected keyword argument {name!r}")
 
 
 def interpolation_operator(nodes, cells, points, **kwargs) -> sp.csr_matrix:

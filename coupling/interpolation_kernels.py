@@ -3,7 +3,6 @@
 * :func:`apply_cell_xi3`: (N,3) values from (cell, ξ) per point, gathering
   ``cells[cell[i]]`` and forming the 8 weights on the fly (28 bytes a point read with
   uint32 indices: the fast path, ≈ 11 ms for 1.77M points on 2 cores).
-* :func:`apply_cell_xi`: the same for any number of columns (slower, generic).
 * :func:`apply_rows8`: from a CSR matrix with exactly 8 entries a row (indices, data
   reshaped to (M,8)), (N,3) values.
 
@@ -13,6 +12,20 @@ product does. Reference: ``scipy.sparse.csr_matrix @ values`` (tests compare).
 from __future__ import annotations
 
 from numba import njit, prange
+
+
+@njit(cache=True, inline="always")
+def _add_weighted3(s0, s1, s2, w, values, n):
+    """(s0, s1, s2) + w · values[n, :3]: one term of a 3-column weighted gather."""
+    return s0 + w * values[n, 0], s1 + w * values[n, 1], s2 + w * values[n, 2]
+
+
+@njit(cache=True, inline="always")
+def _store3(out, m, s0, s1, s2):
+    """out[m, :3] = (s0, s1, s2)."""
+    out[m, 0] = s0
+    out[m, 1] = s1
+    out[m, 2] = s2
 
 
 @njit(cache=True, parallel=True)
@@ -35,36 +48,8 @@ def apply_cell_xi3(cells, cell, xi, values, out):
             wa = a if k & 1 else a0
             wb = b if (k >> 1) & 1 else b0
             wc = c if (k >> 2) & 1 else c0
-            w = wa * wb * wc
-            n = cells[e, k]
-            s0 += w * values[n, 0]
-            s1 += w * values[n, 1]
-            s2 += w * values[n, 2]
-        out[m, 0] = s0
-        out[m, 1] = s1
-        out[m, 2] = s2
-
-
-@njit(cache=True, parallel=True)
-def apply_cell_xi(cells, cell, xi, values, out):
-    """Generic column count: values (N,C), out (M,C)."""
-    M = cell.shape[0]
-    C = values.shape[1]
-    for m in prange(M):
-        e = cell[m]
-        a = xi[m, 0]
-        b = xi[m, 1]
-        c = xi[m, 2]
-        for d in range(C):
-            out[m, d] = 0.0
-        for k in range(8):
-            wa = a if k & 1 else 1.0 - a
-            wb = b if (k >> 1) & 1 else 1.0 - b
-            wc = c if (k >> 2) & 1 else 1.0 - c
-            w = wa * wb * wc
-            n = cells[e, k]
-            for d in range(C):
-                out[m, d] += w * values[n, d]
+            s0, s1, s2 = _add_weighted3(s0, s1, s2, wa * wb * wc, values, cells[e, k])
+        _store3(out, m, s0, s1, s2)
 
 
 @njit(cache=True, parallel=True)
@@ -76,11 +61,5 @@ def apply_rows8(indices, data, values, out):
         s1 = 0.0
         s2 = 0.0
         for k in range(8):
-            w = data[m, k]
-            n = indices[m, k]
-            s0 += w * values[n, 0]
-            s1 += w * values[n, 1]
-            s2 += w * values[n, 2]
-        out[m, 0] = s0
-        out[m, 1] = s1
-        out[m, 2] = s2
+            s0, s1, s2 = _add_weighted3(s0, s1, s2, data[m, k], values, indices[m, k])
+        _store3(out, m, s0, s1, s2)

@@ -21,7 +21,8 @@ XI_CLAMP = 1.0
 
 @njit(cache=True)
 def _bin_range(lo, hi, origin, inv_h, nb, out):
-    """Bin index ranges [out[0..2], out[3..5]] covering the box [lo, hi]."""
+    """Bin index ranges [out[0..2], out[3..5]] covering the box [lo, hi] (3,) mm, clamped to
+    the grid; out (6,) int64."""
     for d in range(3):
         a = int(np.floor((lo[d] - origin[d]) * inv_h[d]))
         b = int(np.floor((hi[d] - origin[d]) * inv_h[d]))
@@ -34,24 +35,10 @@ def _bin_range(lo, hi, origin, inv_h, nb, out):
 
 
 @njit(cache=True)
-def count_bins(box_lo, box_hi, origin, inv_h, nb):
-    """Number of cells listed in every bin. box_lo/hi (E,3) → counts (nb0·nb1·nb2,) int64."""
-    counts = np.zeros(nb[0] * nb[1] * nb[2], dtype=np.int64)
-    r = np.empty(6, dtype=np.int64)
-    for e in range(box_lo.shape[0]):
-        _bin_range(box_lo[e], box_hi[e], origin, inv_h, nb, r)
-        for i in range(r[0], r[3] + 1):
-            for j in range(r[1], r[4] + 1):
-                for k in range(r[2], r[5] + 1):
-                    counts[(i * nb[1] + j) * nb[2] + k] += 1
-    return counts
-
-
-@njit(cache=True)
-def fill_bins(box_lo, box_hi, origin, inv_h, nb, ptr):
-    """Cell lists of every bin (CSR with offsets ``ptr``), each in ascending cell index."""
-    fill = ptr[:-1].copy()
-    items = np.empty(ptr[-1], dtype=np.int64)
+def _scan_bins(box_lo, box_hi, origin, inv_h, nb, fill, items):
+    """For every cell e (ascending) and every bin b its box overlaps: items[fill[b]] = e
+    (when items is not empty), then fill[b] += 1. fill (n_bins,) int64, items (K,) int64."""
+    write = items.shape[0] > 0
     r = np.empty(6, dtype=np.int64)
     for e in range(box_lo.shape[0]):
         _bin_range(box_lo[e], box_hi[e], origin, inv_h, nb, r)
@@ -59,9 +46,36 @@ def fill_bins(box_lo, box_hi, origin, inv_h, nb, ptr):
             for j in range(r[1], r[4] + 1):
                 for k in range(r[2], r[5] + 1):
                     b = (i * nb[1] + j) * nb[2] + k
-                    items[fill[b]] = e
+                    if write:
+                        items[fill[b]] = e
                     fill[b] += 1
+
+
+@njit(cache=True)
+def count_bins(box_lo, box_hi, origin, inv_h, nb):
+    """Number of cells listed in every bin. box_lo/hi (E,3) mm → counts (nb0·nb1·nb2,) int64."""
+    counts = np.zeros(nb[0] * nb[1] * nb[2], dtype=np.int64)
+    _scan_bins(box_lo, box_hi, origin, inv_h, nb, counts, np.empty(0, dtype=np.int64))
+    return counts
+
+
+@njit(cache=True)
+def fill_bins(box_lo, box_hi, origin, inv_h, nb, ptr):
+    """Cell lists of every bin (CSR with offsets ``ptr`` (n_bins+1,)), each in ascending cell
+    index. → items (ptr[-1],) int64."""
+    fill = ptr[:-1].copy()
+    items = np.empty(ptr[-1], dtype=np.int64)
+    _scan_bins(box_lo, box_hi, origin, inv_h, nb, fill, items)
     return items
+
+
+@njit(cache=True, inline="always")
+def _factor(bit, t):
+    """One factor of a trilinear shape function and its derivative along that axis:
+    (t, 1) for vertex bit 1, (1 − t, −1) for bit 0."""
+    if bit:
+        return t, 1.0
+    return 1.0 - t, -1.0
 
 
 @njit(cache=True)
@@ -87,24 +101,9 @@ def newton_inverse(nodes, cell_nodes, px, py, pz):
         j21 = 0.0
         j22 = 0.0
         for k in range(8):
-            if k & 1:
-                na = a
-                da = 1.0
-            else:
-                na = 1.0 - a
-                da = -1.0
-            if (k >> 1) & 1:
-                nb_ = b
-                db = 1.0
-            else:
-                nb_ = 1.0 - b
-                db = -1.0
-            if (k >> 2) & 1:
-                nc = c
-                dc = 1.0
-            else:
-                nc = 1.0 - c
-                dc = -1.0
+            na, da = _factor(k & 1, a)
+            nb_, db = _factor((k >> 1) & 1, b)
+            nc, dc = _factor((k >> 2) & 1, c)
             w = na * nb_ * nc
             ga = da * nb_ * nc
             gb = na * db * nc
@@ -156,7 +155,11 @@ def newton_inverse(nodes, cell_nodes, px, py, pz):
 
 @njit(cache=True, parallel=True)
 def locate_kernel(nodes, cells, box_lo, box_hi, origin, inv_h, nb, ptr, items, points, xi_tol, cell_out, xi_out):
-    """Locate every point (M,3): cell_out (M,) int64 (−1 when outside), xi_out (M,3).
+    """Locate every point (M,3) mm: cell_out (M,) int64 (−1 when outside), xi_out (M,3).
+
+    nodes (N,3) mm, cells (E,8); box_lo/box_hi (E,3) mm, origin (3,) mm, inv_h (3,) 1/mm and
+    nb (3,) int describe the background grid, ptr (n_bins+1,) / items its CSR cell lists
+    (:func:`count_bins`, :func:`fill_bins`); xi_tol is the tolerance in ξ.
 
     Candidates are the cells of the point's bin, in ascending index; the first whose bounding
     box holds the point and whose converged Newton inverse lies in [−xi_tol, 1+xi_tol]³ wins

@@ -51,6 +51,6 @@ def tube_hex_mesh(length: float, inner_radius: float, outer_radius: float, n_r: 
 
 
 def paper_tube_mesh():
-    """The paper's vessel at the design's FE resolution: 8 (r) × 64 (θ) × 36 (x) hexahedra,
+    """The paper's vessel at the default FE resolution: 8 (r) × 64 (θ) × 36 (x) hexahedra,
     L 4.5 mm, radii 1.26–2.32 mm. → nodes (21312,3), cells (18432,8)."""
     return tube_hex_mesh(4.5, 1.26, 2.32, n_r=8, n_theta=64, n_x=36)

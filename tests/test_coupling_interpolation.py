@@ -120,7 +120,7 @@ def test_fast_paths_equal_scipy_product():
     v = U[:, 0].copy()
     assert np.abs(interp.apply(v) - interp.matrix @ v).max() <= 1e-15 * scale
     U5 = rng.normal(size=(nodes.shape[0], 5))
-    assert np.abs(interp.apply(U5) - interp.matrix @ U5).max() <= 1e-14 * scale
+    assert np.array_equal(interp.apply(U5), interp.matrix @ U5)  # other column counts: scipy's product
     assert np.abs(apply_operator(interp.matrix, U5) - interp.matrix @ U5).max() <= 1e-14 * scale
     with pytest.raises(CouplingError, match="FE nodes"):
         interp.apply(U[:-1])
@@ -144,6 +144,17 @@ def test_outside_points_raise_unless_snapped():
         build_interpolation(nodes, cells, p, outside="snap")
     with pytest.raises(CouplingError, match="outside must be one of"):
         build_interpolation(nodes, cells, p, outside="ignore")
+
+
+def test_removed_snap_distance_keyword_names_snap_tolerance():
+    nodes, cells = box_hex_mesh((0, 0, 0), (1, 1, 1), (2, 2, 2))
+    p = np.array([[0.5, 0.5, 0.5], [1.0005, 0.3, 0.4]])
+    with pytest.raises(TypeError, match="snap_tolerance="):
+        build_interpolation(nodes, cells, p, snap_distance=1e-3)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'snap_tol'"):
+        build_interpolation(nodes, cells, p, snap_tol=1e-3)
+    with pytest.raises(TypeError, match="snap_tolerance="):
+        interpolation_operator(nodes, cells, p, snap_distance=1e-3)
 
 
 def test_mesh_and_agents_that_do_not_overlap():
