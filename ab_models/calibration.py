@@ -22,12 +22,8 @@ up to the grips' thickness over L. The lateral stretch of the block (s_y / s_y0,
 s_z / s_z0 when the z faces are free) gives its effective Poisson's ratio
 -ln(lateral stretch) / ln(lambda).
 """
-import argparse
 import json
 import math
-import os
-import subprocess
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,9 +31,8 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import nnls
 
-from ._atomic import write_text_atomic
 from .dynamics import equilibrate, tissue_forces, tissue_virial_stress
-from .errors import ABInputError, NumericalError
+from .errors import ABInputError
 from .forcefield import ForceField
 from .seeding import default_min_distance, seed_poisson_disc
 from .preparation import box_mirror_walls, relax_overlaps
@@ -329,95 +324,3 @@ def _poisson_ratio(res, mode):
         lat = math.sqrt(lat * res["lateral_stretch_z"][k])
     r = -math.log(lat) / math.log(lam[k])
     return float(r if mode == "uniaxial" else r / (1.0 + r))
-
-
-def _git_head():
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).resolve().parents[1], timeout=10).stdout.strip()
-    except Exception:  # noqa: BLE001 - informational only
-        return ""
-
-
-def main(argv=None):
-    """CLI: ``multiscale calibrate agents [options]``; writes a JSON result atomically.
-    Returns the exit code (0 ok, 2 bad input, 3 numerical trouble)."""
-    ap = argparse.ArgumentParser(prog="multiscale calibrate agents",
-                                 description="Fit agent bond coefficients c_1..c_6 >= 0 to the FE material's "
-                                             "uniaxial curve by virtual tension of an agent block.")
-    ap.add_argument("--out", default="results/ab_calibration.json", help="output JSON path")
-    ap.add_argument("--material-json", default=None,
-                    help="FE material JSON with C_i0 (default: fe_models/data/media_paper.json if present)")
-    ap.add_argument("--coefficients", default=None, help="target C_i0 in MPa, comma separated (overrides JSON)")
-    ap.add_argument("--csv", default=None, help="target curve CSV with columns stretch,stress_mpa")
-    ap.add_argument("--radius", type=float, default=0.015, help="agent radius, mm")
-    ap.add_argument("--min-distance", type=float, default=0.0, help="Poisson-disc distance, mm (0: paper density)")
-    ap.add_argument("--block", type=float, nargs=3, default=(0.5, 0.3, 0.3), help="block size Lx Ly Lz, mm")
-    ap.add_argument("--cutoff", type=float, default=1.5,
-                    help="bond cutoff (x (R_i + R_j)); 1.2 leaves a near-isostatic, floppy network")
-    ap.add_argument("--b", type=float, default=0.2, help="Hertz constant B, MPa")
-    ap.add_argument("--rest-length", default="contact", choices=["contact", "initial"],
-                    help="bond rest length: contact (R_i + R_j, paper) or initial (ISR3D)")
-    ap.add_argument("--stretch-max", type=float, default=1.3)
-    ap.add_argument("--steps", type=int, default=7, help="number of stretch levels from 1.0")
-    ap.add_argument("--max-fits", type=int, default=6)
-    ap.add_argument("--tol", type=float, default=1e-3, help="equilibrium tolerance (x characteristic force)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--bond-compression", default="none", choices=["none", "odd"],
-                    help="none: bonds act in tension only (paper eq. 2); odd: they also push when "
-                         "shorter than their rest length (odd extension of the polynomial)")
-    ap.add_argument("--volume-modulus", type=float, default=0.0,
-                    help="K (MPa) of the volumetric many-body term (ab_models.volumetric), held fixed in "
-                         "the fit; 0: the paper's pair model")
-    ap.add_argument("--mode", default="uniaxial", choices=sorted(TARGETS),
-                    help="virtual test: uniaxial (lateral faces free), plane_strain (z faces held, y "
-                         "free) or pure_shear (z held, y carried to 1/lambda: the incompressible "
-                         "kinematics FE trajectories impose on the wall with constrained ends)")
-    args = ap.parse_args(argv)
-    try:
-        if args.radius <= 0 or args.cutoff <= 0 or args.steps < 2 or args.stretch_max <= 1.0:
-            raise ABInputError("radius and cutoff must be > 0, steps >= 2, stretch-max > 1")
-        kv = args.volume_modulus
-        if not (math.isfinite(kv) and kv >= 0):
-            raise ABInputError(f"--volume-modulus must be >= 0 MPa, got {args.volume_modulus}")
-        stretches = np.linspace(1.0, args.stretch_max, args.steps)
-        if args.csv:
-            lam_t, sig_t = read_curve_csv(args.csv)
-            source = {"csv": str(args.csv)}
-        else:
-            if args.coefficients:
-                cfe = np.array([float(v) for v in args.coefficients.split(",")])
-                source = {"C_i0_mpa": cfe.tolist()}
-            elif args.material_json or MEDIA_JSON.exists():
-                path = args.material_json or MEDIA_JSON
-                cfe = read_material_json(path)
-                source = {"material_json": str(path), "C_i0_mpa": cfe.tolist()}
-            else:
-                cfe = np.array([DEFAULT_C10])
-                source = {"C_i0_mpa": cfe.tolist(), "note": "default neo-Hookean target (no media_paper.json)"}
-            if np.any(~np.isfinite(cfe)):
-                raise ABInputError("target C_i0 must be finite")
-            lam_t = np.linspace(1.0, args.stretch_max, 61)
-            sig_t = TARGETS[args.mode](cfe, lam_t)
-        kw = dict(size=args.block, radius=args.radius, min_distance=args.min_distance or None,
-                  cutoff=args.cutoff, seed=args.seed, B=args.b,
-                  rest_length="contact" if args.rest_length == "contact" else "tissue",
-                  stretches=stretches, max_fits=args.max_fits, tol=args.tol,
-                  log=lambda s: print(s, file=sys.stderr), mode=args.mode, bond_compression=args.bond_compression)
-        res = calibrate(lam_t, sig_t, volume_modulus=kv, **kw)
-    except ABInputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except NumericalError as exc:
-        print(f"numerical error: {exc}", file=sys.stderr)
-        return 3
-    res["target"] = source
-    res["machine"] = {"nproc": os.cpu_count(), "commit": _git_head()}
-    write_text_atomic(args.out, json.dumps(res, indent=2))
-    print(f"c_1..c_6 = {np.array2string(np.array(res['coefficients_mpa']), precision=5)} MPa; "
-          f"RMS {res['rms_pct_of_max']:.2f} % of target max -> {args.out}", file=sys.stderr)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -19,20 +19,16 @@ and the inflation pressure at a given deformed radius are both linear in the C_i
 
 The result is a JSON file (coefficients in MPa, model, bulk_shear_ratio, the data, the
 residual) that scenes refer to by path or, for the shipped ones in ``fe_models/data``,
-by name. ``main(argv)`` is the ``multiscale calibrate fe`` command.
+by name; ``multiscale calibrate fe`` (``multiscale.calibrate.fe_main``) writes it.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import datetime
-import json
 import math
-import os
 import pathlib
-import sys
 
 import numpy as np
 from scipy.optimize import least_squares, lsq_linear
@@ -248,19 +244,6 @@ def calibration_record(result, name, bulk_shear_ratio, uniaxial_source=None, uni
     return rec
 
 
-def write_json_atomic(path, data):
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        tmp.write_text(json.dumps(data, indent=2) + "\n")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
-
-
 PAPER_NOTE = (
     "Paper target (Sect. 3): at 13.332 kPa the FE inner radius 1.26 -> 1.47 mm, outer "
     "2.32 -> 2.43 mm, read as constrained ends (plane strain). In an incompressible "
@@ -268,82 +251,3 @@ PAPER_NOTE = (
     "(ro^2 = ri^2 + Ro^2 - Ri^2, 1.47 -> 2.4404), so the two radii carry one number's "
     "worth of information: N = 1 (neo-Hookean C10) is the well-posed fit; more terms "
     "would be fixed only by the regularisation.")
-
-
-def build_parser():
-    p = argparse.ArgumentParser(
-        prog="multiscale calibrate fe",
-        description="Fit reduced-polynomial C_i0 to uniaxial stress-stretch data and/or "
-                    "tube-inflation radius targets; write a calibration JSON.")
-    p.add_argument("--out", required=True, help="calibration JSON to write")
-    p.add_argument("--terms", type=int, default=None,
-                   help="N, the number of terms C_10..C_N0 (1..6; default 1 for radius "
-                        "targets alone, 6 with uniaxial data)")
-    p.add_argument("--uniaxial", metavar="CSV",
-                   help="uniaxial circumferential data, columns stretch,stress_mpa")
-    p.add_argument("--paper", action="store_true",
-                   help="add the paper's target: 13.332 kPa, Ri 1.26 -> 1.47, "
-                        "Ro 2.32 -> 2.43 mm, fixed ends")
-    p.add_argument("--pressure-kpa", type=float, help="pressure of one inflation target")
-    p.add_argument("--reference-radii", type=float, nargs=2, metavar=("RI", "RO"),
-                   help="reference inner and outer radius (mm) of the inflation target")
-    p.add_argument("--inner-radius", type=float, help="deformed inner radius target (mm)")
-    p.add_argument("--outer-radius", type=float, help="deformed outer radius target (mm)")
-    p.add_argument("--ends", choices=("fixed", "free"), default="fixed",
-                   help="end condition of the inflation target (default fixed)")
-    p.add_argument("--nonnegative", action="store_true", help="constrain C_i0 >= 0")
-    p.add_argument("--regularization", type=float, default=0.0,
-                   help="Tikhonov weight on C_2..N relative to C10 (default 0)")
-    p.add_argument("--bulk-shear-ratio", type=float, default=1000.0,
-                   help="kappa/mu stored with the fit (default 1000)")
-    p.add_argument("--name", default=None, help="name stored in the file")
-    return p
-
-
-def main(argv=None):
-    """``multiscale calibrate fe ...``; returns the exit code."""
-    args = build_parser().parse_args(argv)
-    try:
-        targets = []
-        if args.paper:
-            t = PAPER_TARGET
-            targets.append(InflationTarget(t["pressure_kpa"] * 1e-3,
-                                           t["reference_inner_radius_mm"],
-                                           t["reference_outer_radius_mm"],
-                                           t["inner_radius_mm"], t["outer_radius_mm"],
-                                           t["ends"]))
-        if args.pressure_kpa is not None or args.inner_radius is not None \
-                or args.outer_radius is not None:
-            if args.pressure_kpa is None or args.reference_radii is None:
-                raise FEInputError("an inflation target needs --pressure-kpa and "
-                                   "--reference-radii")
-            targets.append(InflationTarget(args.pressure_kpa * 1e-3, *args.reference_radii,
-                                           args.inner_radius, args.outer_radius, args.ends))
-        uniaxial = read_uniaxial_csv(args.uniaxial) if args.uniaxial else None
-        n = args.terms if args.terms is not None else (6 if uniaxial is not None else 1)
-        if not (math.isfinite(args.bulk_shear_ratio) and args.bulk_shear_ratio > 0):
-            raise FEInputError("--bulk-shear-ratio must be positive")
-        result = fit(n, uniaxial, targets, args.nonnegative, args.regularization)
-        name = args.name or pathlib.Path(args.out).stem
-        rec = calibration_record(result, name, args.bulk_shear_ratio, args.uniaxial,
-                                 uniaxial, args.nonnegative, args.regularization,
-                                 PAPER_NOTE if args.paper else "")
-        write_json_atomic(args.out, rec)
-    except FEInputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"error: cannot write {args.out}: {exc}", file=sys.stderr)
-        return 2
-    coeffs = ", ".join(f"{c:.6g}" for c in rec["coefficients_mpa"])
-    print(f"calibration {name}: C_i0 = [{coeffs}] MPa, residual {result.residual_norm:.3e} "
-          f"-> {args.out}")
-    for t in result.inflation_model:
-        print(f"  {t['pressure_kpa']:.4g} kPa ({t['ends']} ends): inner "
-              f"{t['model_inner_radius_mm']:.4f} mm (target {t['inner_radius_mm']}), outer "
-              f"{t['model_outer_radius_mm']:.4f} mm (target {t['outer_radius_mm']})")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,4 +1,5 @@
-"""Material validation and the calibration (fe_models.material, fe_models.calibration)."""
+"""Material validation, the calibration (fe_models.material, fe_models.calibration) and the
+calibration commands (multiscale.calibrate)."""
 
 import json
 
@@ -9,6 +10,7 @@ from fe_models import FEInputError, tube_inflation_exact
 from fe_models import calibration as cal
 from fe_models.material import (load_calibration, make_material, uniaxial_basis,
                                 uniaxial_cauchy, validate_coefficients)
+from multiscale.calibrate import agents_main, fe_main
 
 
 @pytest.mark.parametrize("coeffs, what", [([], "N = 0"), ([0.1] * 7, "N = 7"),
@@ -87,7 +89,7 @@ def test_csv_missing_column_is_one_line_error(tmp_path, capsys):
     bad = write_csv(tmp_path / "bad.csv", [1.1, 1.2], [0.01, 0.02], header="stretch,stress")
     out = tmp_path / "cal.json"
     out.write_text('{"keep": true}')
-    code = cal.main(["--uniaxial", str(bad), "--out", str(out)])
+    code = fe_main(["--uniaxial", str(bad), "--out", str(out)])
     assert code != 0
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "stress_mpa" in err
@@ -100,8 +102,8 @@ def test_cli_writes_calibration(tmp_path, capsys):
     lam = np.linspace(1.02, 1.4, 8)
     path = write_csv(tmp_path / "u.csv", lam, uniaxial_cauchy([0.02, 0.0, 0.1], lam))
     out = tmp_path / "sub" / "media.json"
-    assert cal.main(["--uniaxial", str(path), "--paper", "--terms", "3", "--nonnegative",
-                     "--out", str(out)]) == 0
+    assert fe_main(["--uniaxial", str(path), "--paper", "--terms", "3", "--nonnegative",
+                    "--out", str(out)]) == 0
     data = json.loads(out.read_text())
     assert data["n_terms"] == 3 and len(data["coefficients_mpa"]) == 3
     assert min(data["coefficients_mpa"]) >= 0
@@ -109,3 +111,17 @@ def test_cli_writes_calibration(tmp_path, capsys):
     assert not list(out.parent.glob(".*tmp*"))
     # a scene can use it by path
     assert load_calibration(str(out))["coefficients_mpa"] == data["coefficients_mpa"]
+
+
+@pytest.mark.parametrize("main", [fe_main, agents_main])
+def test_both_commands_have_help(main, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--help"])
+    assert info.value.code == 0 and "multiscale calibrate" in capsys.readouterr().out
+
+
+def test_agents_bad_input_is_exit_2_and_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "bonds.json"
+    assert agents_main(["--radius", "-1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "\n" not in err and not out.exists()
