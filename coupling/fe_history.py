@@ -10,10 +10,14 @@ Layout (units mm, MPa):
 * ``/steps/displacement`` (S,N,3) nodal displacement, mm
 * ``/steps/inner_radius_mm``, ``/steps/outer_radius_mm`` (S,)
 * ``/cells/stress`` (E,3,3) final Cauchy stress at cell centres, MPa
-* ``/cells/stress_cylindrical`` (E,3) [circumferential, radial, axial], MPa
 * ``/cells/centre_deformed`` (E,3) deformed cell centres, mm
 * root attributes ``units``, ``ends``, ``sector``, ``pressure_mpa``, ``material``, ``scene``
-  (JSON strings) and ``package_version``.
+  (JSON strings; ``scene`` holds the FE settings of the run) and ``package_version``.
+
+``FEHistory.stress_cylindrical`` (E,3) [circumferential, radial, axial], MPa, is not stored:
+``read_fe_history`` derives it from ``/cells/stress`` at ``/cells/centre_deformed``
+(``coupling.cylindrical``). A ``/cells/stress_cylindrical`` dataset in a file written by an
+earlier version is ignored.
 """
 from __future__ import annotations
 
@@ -22,17 +26,24 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 
+import h5py
 import numpy as np
 
+from .cylindrical import cylindrical_components
 from .errors import CouplingError
 
 JSON_ATTRS = ("material", "scene")            # JSON documents
 PLAIN_ATTRS = ("units", "ends", "sector", "pressure_mpa")  # plain strings / numbers
 
 
+def _alias(field_name: str, shape: str) -> property:
+    return property(lambda self: getattr(self, field_name), doc=f"= {field_name}, {shape}.")
+
+
 @dataclass
 class FEHistory:
-    """An FE pressurisation history as plain arrays (shapes in the module docstring)."""
+    """An FE pressurisation history as plain arrays (shapes in the module docstring);
+    ``stress_cylindrical`` = ``cylindrical_components(centre_deformed, stress)`` when read."""
 
     nodes: np.ndarray
     cells: np.ndarray
@@ -51,37 +62,19 @@ class FEHistory:
     def n_steps(self) -> int:
         return self.load.shape[0]
 
-    # aliases used by the pipeline
-    @property
-    def inner_radius(self) -> np.ndarray:
-        """= inner_radius_mm (S,)."""
-        return self.inner_radius_mm
-
-    @property
-    def outer_radius(self) -> np.ndarray:
-        """= outer_radius_mm (S,)."""
-        return self.outer_radius_mm
-
-    @property
-    def cell_stress(self) -> np.ndarray:
-        """= stress (E,3,3) MPa."""
-        return self.stress
-
-    @property
-    def cell_stress_cylindrical(self) -> np.ndarray:
-        """= stress_cylindrical (E,3) MPa."""
-        return self.stress_cylindrical
-
-    @property
-    def cell_centre_deformed(self) -> np.ndarray:
-        """= centre_deformed (E,3) mm."""
-        return self.centre_deformed
+    # old names the pipeline still reads (read-only)
+    inner_radius = _alias("inner_radius_mm", "(S,) mm")
+    outer_radius = _alias("outer_radius_mm", "(S,) mm")
+    cell_stress = _alias("stress", "(E,3,3) MPa")
+    cell_stress_cylindrical = _alias("stress_cylindrical", "(E,3) MPa")
+    cell_centre_deformed = _alias("centre_deformed", "(E,3) mm")
 
     def positions(self, step: int) -> np.ndarray:
         """Deformed node coordinates of a load step, (N,3) mm."""
         return self.nodes + self.displacement[step]
 
 
+# FEHistory field -> dataset of the file (all float64 but the int64 cells)
 _DATASETS = {
     "nodes": "/mesh/nodes",
     "cells": "/mesh/cells",
@@ -91,47 +84,76 @@ _DATASETS = {
     "inner_radius_mm": "/steps/inner_radius_mm",
     "outer_radius_mm": "/steps/outer_radius_mm",
     "stress": "/cells/stress",
-    "stress_cylindrical": "/cells/stress_cylindrical",
     "centre_deformed": "/cells/centre_deformed",
 }
 
 
-def _check(history: FEHistory, path) -> None:
-    N = history.nodes.shape[0] if history.nodes.ndim == 2 else -1
-    E = history.cells.shape[0] if history.cells.ndim == 2 else -1
-    S = history.load.shape[0] if history.load.ndim == 1 else -1
+def _check(arrays: dict, path) -> None:
+    """CouplingError unless the stored arrays (field -> array) form a consistent history."""
+    nodes, cells, load = arrays["nodes"], arrays["cells"], arrays["load"]
+    N = nodes.shape[0] if nodes.ndim == 2 else -1
+    E = cells.shape[0] if cells.ndim == 2 else -1
+    S = load.shape[0] if load.ndim == 1 else -1
     expected = {
         "nodes": (N, 3), "cells": (E, 8), "load": (S,), "pressure_mpa": (S,), "displacement": (S, N, 3),
-        "inner_radius_mm": (S,), "outer_radius_mm": (S,), "stress": (E, 3, 3), "stress_cylindrical": (E, 3),
-        "centre_deformed": (E, 3),
+        "inner_radius_mm": (S,), "outer_radius_mm": (S,), "stress": (E, 3, 3), "centre_deformed": (E, 3),
     }
     for name, shape in expected.items():
-        arr = getattr(history, name)
-        if -1 in shape or arr.shape != shape:
-            raise CouplingError(f"{path}: {_DATASETS[name]} has shape {arr.shape}, expected {shape} "
+        if -1 in shape or arrays[name].shape != shape:
+            raise CouplingError(f"{path}: {_DATASETS[name]} has shape {arrays[name].shape}, expected {shape} "
                                 f"(N={N} nodes, E={E} cells, S={S} load steps); the FE history file is inconsistent")
     if S < 2:
         raise CouplingError(f"{path}: /steps/load has {S} entries; an FE history needs the reference step and at least one load step")
-    if history.cells.dtype.kind not in "iu":
-        raise CouplingError(f"{path}: /mesh/cells must hold integers, got {history.cells.dtype}")
-    if E and (history.cells.min() < 0 or history.cells.max() >= N):
+    if cells.dtype.kind not in "iu":
+        raise CouplingError(f"{path}: /mesh/cells must hold integers, got {cells.dtype}")
+    if E and (cells.min() < 0 or cells.max() >= N):
         raise CouplingError(f"{path}: /mesh/cells refers to node indices outside [0, {N})")
-    for name in ("nodes", "load", "pressure_mpa", "displacement", "inner_radius_mm", "outer_radius_mm",
-                 "stress", "stress_cylindrical", "centre_deformed"):
-        if not np.all(np.isfinite(getattr(history, name))):
+    for name, arr in arrays.items():
+        if name != "cells" and not np.all(np.isfinite(arr)):
             raise CouplingError(f"{path}: {_DATASETS[name]} holds NaN or infinite values")
-    if history.load[0] != 0 or np.abs(history.displacement[0]).max() != 0:
+    u0 = np.abs(arrays["displacement"][0]).max()
+    if load[0] != 0 or u0 != 0:
         raise CouplingError(f"{path}: step 0 must be the reference (load 0, zero displacement); "
-                            f"got load {history.load[0]} and |u| up to {np.abs(history.displacement[0]).max():.3g} mm")
-    if np.any(np.diff(history.load) <= 0):
-        raise CouplingError(f"{path}: /steps/load must increase strictly, got {history.load.tolist()}")
+                            f"got load {load[0]} and |u| up to {u0:.3g} mm")
+    if np.any(np.diff(load) <= 0):
+        raise CouplingError(f"{path}: /steps/load must increase strictly, got {load.tolist()}")
+
+
+def _read_arrays(f, path) -> dict:
+    arrays = {}
+    for name, ds in _DATASETS.items():
+        if ds not in f:
+            raise CouplingError(f"{path}: dataset {ds} is missing; the file is not a complete FE history (rerun the FE stage)")
+        try:
+            arrays[name] = np.asarray(f[ds][()])
+        except Exception as exc:  # h5py raises assorted errors on damaged data
+            raise CouplingError(f"{path}: dataset {ds} cannot be read ({exc}); rerun the FE stage") from None
+        if name != "cells":
+            arrays[name] = arrays[name].astype(np.float64, copy=False)
+    return arrays
+
+
+def _read_attrs(f, path) -> dict:
+    attrs = {}
+    for key in PLAIN_ATTRS + JSON_ATTRS:
+        if key not in f.attrs:
+            continue
+        raw = f.attrs[key]
+        raw = raw.decode() if isinstance(raw, bytes) else raw
+        if key in PLAIN_ATTRS:
+            attrs[key] = raw.item() if hasattr(raw, "item") else raw
+            continue
+        try:
+            attrs[key] = json.loads(raw) if isinstance(raw, str) else raw
+        except json.JSONDecodeError:
+            raise CouplingError(f"{path}: root attribute {key!r} is not valid JSON: {raw!r}") from None
+    return attrs
 
 
 def read_fe_history(path) -> FEHistory:
-    """Read and check ``fe_history.h5``. Raises CouplingError for a missing or corrupt file,
-    missing datasets, inconsistent shapes or a first step that is not the reference."""
-    import h5py
-
+    """Read and check ``fe_history.h5``; derive the cylindrical cell stresses. Raises
+    CouplingError for a missing or corrupt file, missing datasets, inconsistent shapes, a
+    first step that is not the reference or a cell centre on the vessel axis."""
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise CouplingError(f"FE history file {path!r} does not exist; run the FE stage first (or give the right path)")
@@ -140,54 +162,35 @@ def read_fe_history(path) -> FEHistory:
     except OSError as exc:
         raise CouplingError(f"FE history file {path!r} is not a readable HDF5 file ({exc}); rerun the FE stage") from None
     with f:
-        arrays = {}
-        for name, ds in _DATASETS.items():
-            if ds not in f:
-                raise CouplingError(f"{path}: dataset {ds} is missing; the file is not a complete FE history (rerun the FE stage)")
-            try:
-                arrays[name] = np.asarray(f[ds][()])
-            except Exception as exc:  # h5py raises assorted errors on damaged data
-                raise CouplingError(f"{path}: dataset {ds} cannot be read ({exc}); rerun the FE stage") from None
-        attrs = {}
-        for key in PLAIN_ATTRS:
-            if key in f.attrs:
-                raw = f.attrs[key]
-                attrs[key] = raw.decode() if isinstance(raw, bytes) else (raw.item() if hasattr(raw, "item") else raw)
-        for key in JSON_ATTRS:
-            if key in f.attrs:
-                raw = f.attrs[key]
-                raw = raw.decode() if isinstance(raw, bytes) else raw
-                try:
-                    attrs[key] = json.loads(raw) if isinstance(raw, str) else raw
-                except json.JSONDecodeError:
-                    raise CouplingError(f"{path}: root attribute {key!r} is not valid JSON: {raw!r}") from None
+        arrays = _read_arrays(f, path)
+        attrs = _read_attrs(f, path)
         version = f.attrs.get("package_version", "")
         version = version.decode() if isinstance(version, bytes) else str(version)
-    arrays["nodes"] = arrays["nodes"].astype(np.float64, copy=False)
-    for name in ("load", "pressure_mpa", "displacement", "inner_radius_mm", "outer_radius_mm", "stress",
-                 "stress_cylindrical", "centre_deformed"):
-        arrays[name] = arrays[name].astype(np.float64, copy=False)
-    history = FEHistory(**arrays, attrs=attrs, package_version=version)
-    _check(history, path)
-    history.cells = history.cells.astype(np.int64, copy=False)
-    return history
+    _check(arrays, path)
+    arrays["cells"] = arrays["cells"].astype(np.int64, copy=False)
+    try:
+        cylindrical = cylindrical_components(arrays["centre_deformed"], arrays["stress"])
+    except ValueError:
+        raise CouplingError(f"{path}: a deformed cell centre lies on the vessel axis (r = 0), where the "
+                            "cylindrical stress components are undefined") from None
+    return FEHistory(**arrays, stress_cylindrical=cylindrical, attrs=attrs, package_version=version)
 
 
 def write_fe_history(path, history: FEHistory) -> None:
-    """Write an FEHistory atomically (temporary file in the same folder, then os.replace).
+    """Write an FEHistory atomically (temporary file in the same folder, then os.replace);
+    ``stress_cylindrical`` is not written (the reader derives it).
 
     For tests, and for converting results of other FE codes (e.g. through meshio)."""
-    import h5py
-
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
-    _check(history, path)
+    arrays = {name: np.asarray(getattr(history, name)) for name in _DATASETS}
+    _check(arrays, path)
     fd, tmp = tempfile.mkstemp(prefix=".fe_history.", suffix=".h5.tmp", dir=folder)
     os.close(fd)
     try:
         with h5py.File(tmp, "w") as f:
             for name, ds in _DATASETS.items():
-                f.create_dataset(ds, data=np.asarray(getattr(history, name)))
+                f.create_dataset(ds, data=arrays[name])
             for key, value in history.attrs.items():
                 if key in JSON_ATTRS:
                     f.attrs[key] = value if isinstance(value, str) else json.dumps(value)

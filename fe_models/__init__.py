@@ -1,21 +1,26 @@
 """FE model of the artery wall (dolfinx): tube meshes, reduced-polynomial hyperelasticity,
 its calibration, the pressurisation with follower lumen pressure and the FE history.
 
-The semi-analytic tube solution and the calibration need no dolfinx; the names that do
-are imported on first use.
+The semi-analytic tube solution, the settings and the calibration need no dolfinx; the
+names that do are imported on first use.
 """
 
 from .errors import ConvergenceError, FEInputError
 from .exact import pressure_radius_curve, through_wall_stress, tube_inflation_exact
+from .settings import (LINEAR_SOLVERS, FESettings, GeometrySettings, LayerSettings,
+                       LoadingSettings, MaterialSettings, MeshSettings, OutputSettings,
+                       SolverSettings)
 
 _LAZY = {
     "tube_mesh": "mesh", "read_mesh_file": "mesh", "tube_arrays": "mesh",
     "read_mesh_arrays": "mesh", "run_pressurization": "run", "read_history": "history",
-    "PressurizedTube": "solver", "SolverOptions": "solver",
+    "PressurizedTube": "solver",
 }
 
 __all__ = ["ConvergenceError", "FEInputError", "tube_inflation_exact",
-           "pressure_radius_curve", "through_wall_stress", *_LAZY]
+           "pressure_radius_curve", "through_wall_stress", "LINEAR_SOLVERS", "FESettings",
+           "GeometrySettings", "MeshSettings", "MaterialSettings", "LayerSettings",
+           "LoadingSettings", "SolverSettings", "OutputSettings", *_LAZY]
 
 
 def __getattr__(name):

@@ -11,23 +11,28 @@ generator or mesh file, identical for any number of MPI ranks)::
     /steps/inner_radius_mm      (S,)  mean radius of the deformed lumen nodes
     /steps/outer_radius_mm      (S,)  mean radius of the deformed outer-surface nodes
     /cells/stress               (E,3,3) final Cauchy stress at the cell centre (Cartesian)
-    /cells/stress_cylindrical   (E,3) [circumferential, radial, axial] at the cell centre
     /cells/centre_deformed      (E,3) deformed cell centre
     attributes: units, ends, sector, pressure_mpa, material (JSON), scene (JSON),
                 package_version
 
-Everything is gathered once per load step to rank 0, which writes the file under a
-temporary name and renames it, so a reader never sees a half-written history.
+The cylindrical stress components are not stored: the reader (``coupling.read_fe_history``)
+derives them from ``/cells/stress`` and ``/cells/centre_deformed``. Everything is gathered
+once per load step to rank 0, which writes the file under a temporary name and renames it,
+so a reader never sees a half-written history.
 """
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import os
 import pathlib
 import shutil
 
+import h5py
 import numpy as np
+
+from . import compat
 
 HISTORY_NAME = "fe_history.h5"
 XDMF_NAME = "fe.xdmf"
@@ -35,24 +40,9 @@ XDMF_NAME = "fe.xdmf"
 
 def package_version():
     try:
-        import importlib.metadata as md
-        return md.version("multiscale-artery")
-    except Exception:
+        return importlib.metadata.version("multiscale-artery")
+    except importlib.metadata.PackageNotFoundError:
         return "unknown"
-
-
-def cylindrical_components(stress, points):
-    """[circumferential, radial, axial] normal components of Cartesian stresses (E,3,3)
-    at points (E,3); the axis is x, theta = atan2(z, y)."""
-    stress = np.asarray(stress, dtype=float)
-    points = np.asarray(points, dtype=float)
-    r = np.hypot(points[:, 1], points[:, 2])
-    r = np.where(r > 0, r, 1.0)
-    e_r = np.stack([np.zeros_like(r), points[:, 1] / r, points[:, 2] / r], axis=1)
-    e_t = np.stack([np.zeros_like(r), -points[:, 2] / r, points[:, 1] / r], axis=1)
-    s_tt = np.einsum("ei,eij,ej->e", e_t, stress, e_t)
-    s_rr = np.einsum("ei,eij,ej->e", e_r, stress, e_r)
-    return np.stack([s_tt, s_rr, stress[:, 0, 0]], axis=1)
 
 
 class Gatherer:
@@ -60,8 +50,6 @@ class Gatherer:
     order. Built once; each call is one gather."""
 
     def __init__(self, femesh, V):
-        from . import compat
-
         mesh = femesh.mesh
         self.comm = mesh.comm
         self.num_nodes, self.num_cells = femesh.num_nodes, femesh.num_cells
@@ -101,8 +89,6 @@ class Gatherer:
 
     def cellwise(self, f, shape):
         """(E,)+shape values of a DG0 function, input cell order (rank 0, else None)."""
-        from . import compat
-
         size = int(np.prod(shape))
         dofs = compat.cell_dofs(f.function_space, 1)[: self._n_cells_owned, 0]
         vals = f.x.array.reshape(-1, size)[dofs].reshape((-1,) + tuple(shape))
@@ -125,10 +111,8 @@ def _tmp_name(path):
 
 
 def write_history(path, *, nodes, cells, loads, pressures, displacements, inner_radii,
-                  outer_radii, stress, stress_cylindrical, centre_deformed, attrs):
+                  outer_radii, stress, centre_deformed, attrs):
     """Write fe_history.h5 atomically (call on one rank only)."""
-    import h5py
-
     path = pathlib.Path(path)
     tmp = _tmp_name(path)
     try:
@@ -145,7 +129,6 @@ def write_history(path, *, nodes, cells, loads, pressures, displacements, inner_
             g["outer_radius_mm"] = np.asarray(outer_radii, dtype=np.float64)
             g = h.create_group("cells")
             g["stress"] = np.asarray(stress, dtype=np.float64)
-            g["stress_cylindrical"] = np.asarray(stress_cylindrical, dtype=np.float64)
             g["centre_deformed"] = np.asarray(centre_deformed, dtype=np.float64)
             for key, value in attrs.items():
                 h.attrs[key] = value if not isinstance(value, (dict, list)) else json.dumps(value)
@@ -158,8 +141,6 @@ def write_history(path, *, nodes, cells, loads, pressures, displacements, inner_
 
 def read_history(path):
     """fe_history.h5 as a dict of arrays (and ``attrs``)."""
-    import h5py
-
     out = {}
     with h5py.File(path, "r") as h:
         for group in ("mesh", "steps", "cells"):
@@ -173,8 +154,6 @@ def write_xdmf(out_dir, mesh, u, steps, cell_functions):
     """fe.xdmf (+ fe.h5): displacement at each (load, local array) of ``steps`` and the
     final cell functions. Collective; written in a temporary directory and moved into
     ``out_dir`` (the XDMF file refers to its HDF5 file by name, so names are kept)."""
-    from . import compat
-
     comm = mesh.comm
     out_dir = pathlib.Path(out_dir)
     tmpdir = out_dir / f".fe_xdmf.tmp-{comm.bcast(os.getpid(), root=0)}"

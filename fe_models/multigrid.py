@@ -29,39 +29,12 @@ Coarsest level: MUMPS LU. V-cycle, used as the right preconditioner of GMRES.
 
 Serial only (one MPI rank): the index maps and patches are built from the local dofs.
 
-Measured (prototype study, scripts not in the repository; first load step of the default
-scene, fixed ends, GMRES(200) to rtol 1e-6, right preconditioned, "chebyshev" smoother):
-
-* h-refinement at kappa/mu = 1000, 4,320 / 9,120 / 28,224 / 63,936 / 121,440 dofs:
-  31, 32, 30, 30, 28 iterations for b = A x (x random), 53, 54, 55, 54, 55 for a
-  white-noise b, 40, 45, 47, 47 (to 63,936) for the next load increment; time per
-  iteration ~20 matrix-vector products, linear in the dofs above ~28k (0.165 s at 63,936,
-  0.34 s at 121,440 dofs, CPU); set-up 2 s / 5 s, +370 / +750 MiB at 63,936 / 121,440.
-* NOT robust in kappa: 7, 14, 32, 65 iterations for kappa/mu = 10, 100, 1e3, 1e4 (9,120
-  dofs). Larger patches (4^3, 5^3 vertices) or more smoothing do not change this
-  (10 / 21 / 40 for 5^3 blocks at 1e2 / 1e3 / 1e4). Why: (i) the local kernels do not
-  span the kernel of B: at 4,320 dofs (dim ker B = 2,880) the 3^3 blocks with stride 2
-  miss 248 dimensions, 4^3 (or 3^3 with stride 1) miss 22, 5^3 miss 3; (ii) the coarse
-  space cannot supply them: the slowest error mode is volume preserving (volumetric
-  energy < 0.1 %), its cell volume changes are white-noise like (not a checkerboard),
-  and the Galerkin coarse correction removes 0.1 % of its energy; its l2 projection on
-  the coarse space has 1.4 / 8 / 80 x its energy (kappa/mu = 1e2 / 1e3 / 1e4), all
-  volumetric: the coarse trilinear fields must satisfy the volume constraints of all 8
-  fine cells of a coarse cell and lock. Tried and worse or no better: coarse operators
-  rediscretised on the coarse mesh (40 / 200 iterations at 1e2 / 1e3), Galerkin
-  coarse operators with one averaged volume constraint per coarse cell (41 / 200 / >300),
-  a prolongation smoothed by 1-3 block-Schwarz steps (14 / 30 / 62). A kernel-preserving
-  coarse space (e.g. a stable mixed or divergence-conforming discretisation) would be
-  needed.
-* Smoothers: vertex-star / point blocks (``pbjacobi``: 80, 79, 80, 80, 81 iterations for
-  b = A x, but 11, 16, 229, 219 for the load increment; multiplicative point-block
-  Gauss-Seidel: 234-300) are worse; 2^3-vertex blocks (no local kernel) give the same
-  counts as 3^3 at 2-3x the cost.
-* In Newton (default ramp, 5 load steps, kappa/mu = 1000, Eisenstat-Walker tolerances,
-  rebuilt like gamg): 16.6-19.6 GMRES iterations per Newton iteration at 4,320-121,440
-  dofs; CPU s per Newton iteration 0.17, 0.51, 1.86, 4.22, 8.66 (exponent 1.18 over the
-  ladder, 1.05 over 28k-121k) against lagged_lu's 0.035, 0.077, 0.36, 1.17 (2.95 at
-  121,440 from the benchmark): 3-5x slower than lagged_lu at every size measured.
+Behaviour (docs/fe_models.md, results/benchmarks.md): the GMRES iteration count is flat
+under h-refinement at kappa/mu = 1000 (about 17-20 per Newton iteration) but grows with
+kappa (7, 14, 32, 65 iterations for kappa/mu = 10 ... 1e4 at 9k dofs), whatever the block
+size: the coarse trilinear spaces must satisfy the volume constraints of all fine cells
+below them and lock. A kernel-preserving coarse space (a stable mixed or
+divergence-conforming discretisation) would be needed for robustness in kappa.
 """
 
 from __future__ import annotations
@@ -195,8 +168,11 @@ class TubeMultigrid:
     def __init__(self, dof_coordinates, constrained, shape, geometry, tol, patch_size=3,
                  patch_stride=2, coarse_dofs=3000, smoother="chebyshev"):
         if smoother not in self.SMOOTHERS:
-            raise FEInputError(f"gmg smoother must be one of {self.SMOOTHERS}, "
+            raise FEInputError(f"solver.gmg_smoother must be one of {self.SMOOTHERS}, "
                                f"got {smoother!r}")
+        if isinstance(coarse_dofs, bool) or not isinstance(coarse_dofs, int) or coarse_dofs <= 0:
+            raise FEInputError(f"solver.gmg_coarse_dofs must be a positive integer, "
+                               f"got {coarse_dofs!r}")
         self.smoother = smoother
         self.patch_size, self.patch_stride = int(patch_size), int(patch_stride)
         periodic = geometry.sector == "full"

@@ -1,10 +1,11 @@
-"""Run the FE pressurisation of a scene: mesh, material, load steps, history.
+"""Run the FE pressurisation of one set of settings: mesh, material, load steps, history.
 
-``run_pressurization(scene, out_dir)`` reads the scene sections ``geometry``, ``mesh``,
-``material``, ``loading``, ``solver`` and ``output`` (see the default scene), writes
-``fe_history.h5`` (always) and ``fe.xdmf`` (if "fe_xdmf" is in output.items) into
-``out_dir`` and returns the ``fe`` and ``material`` blocks of the run summary.
-Every bad value raises FEInputError with a one-line message before anything is written.
+``run_pressurization(settings, out_dir)`` takes an ``FESettings`` (``fe_models.settings``;
+``multiscale.fe_settings`` makes one from a scene), writes ``fe_history.h5`` (always) and
+``fe.xdmf`` (with ``settings.output.write_xdmf``) into ``out_dir`` and returns the ``fe``
+and ``material`` blocks of the run summary. What only the FE model can check (calibration
+files, mesh files, layer radii) raises FEInputError with a one-line message before anything
+is written.
 """
 
 from __future__ import annotations
@@ -16,301 +17,227 @@ import pathlib
 import time
 
 import numpy as np
+from mpi4py import MPI
+from tqdm import tqdm
 
+from . import compat, history
 from .errors import FEInputError
 from .material import MODEL, load_calibration, make_material
-
-DEFAULTS = {
-    "geometry": {"length_mm": 4.5, "inner_radius_mm": 1.26, "outer_radius_mm": 2.32,
-                 "sector": "full"},
-    "mesh": {"n_radial": 8, "n_circumferential": 64, "n_axial": 36, "file": ""},
-    "material": {"model": MODEL, "calibration": "media_paper", "coefficients_mpa": [],
-                 "bulk_shear_ratio": 1000.0, "layers": []},
-    "loading": {"pressure_kpa": 13.332, "load_steps": 5, "ends": "fixed", "max_cutbacks": 6},
-    "solver": {"linear": "auto", "newton_rtol": 1e-9, "newton_atol": 1e-12,
-               "max_newton_iterations": 30},
-    "output": {"items": ["fe_history", "fe_xdmf"]},
-}
-MODELS = (MODEL, "neo_hookean")
+from .mesh import read_mesh_file, tube_mesh
+from .settings import FESettings, GeometrySettings, MaterialSettings, MeshSettings
+from .solver import PressurizedTube
 
 
-def _section(scene, name):
-    sec = dict(DEFAULTS[name])
-    given = scene.get(name, {}) or {}
-    if not isinstance(given, dict):
-        raise FEInputError(f"scene section [{name}] must be a table")
-    sec.update(given)
-    return sec
-
-
-def _number(sec, section, key, positive=True, integer=False, minimum=None):
-    v = sec[key]
-    where = f"{section}.{key}"
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise FEInputError(f"{where} must be a number, got {v!r}")
-    if not math.isfinite(v):
-        raise FEInputError(f"{where} must be finite, got {v!r}")
-    if integer and float(v) != int(v):
-        raise FEInputError(f"{where} must be an integer, got {v!r}")
-    if positive and not v > 0:
-        raise FEInputError(f"{where} must be positive, got {v!r}")
-    if minimum is not None and v < minimum:
-        raise FEInputError(f"{where} must be at least {minimum}, got {v!r}")
-    return int(v) if integer else float(v)
-
-
-def _material_from(spec, where, default_ratio):
-    """ReducedPolynomial from a table with coefficients_mpa or calibration."""
-    model = spec.get("model", MODEL)
-    if model not in MODELS:
-        raise FEInputError(f"{where}.model must be one of {MODELS}, got {model!r}")
-    coeffs = spec.get("coefficients_mpa") or []
-    source = "coefficients_mpa"
-    calib = None
-    if not coeffs:
-        name = spec.get("calibration", "")
-        if not name:
-            raise FEInputError(f"{where}: give coefficients_mpa or a calibration")
-        calib = load_calibration(name)
-        coeffs = calib["coefficients_mpa"]
-        source = calib["path"]
-    ratio = spec.get("bulk_shear_ratio", default_ratio)
-    if ratio is None and calib is not None:
-        ratio = calib.get("bulk_shear_ratio")
-    mat = make_material(coeffs, bulk_shear_ratio=ratio, name=spec.get("name", "media"),
-                        where=where)
-    if model == "neo_hookean" and mat.n_terms != 1:
-        raise FEInputError(f"{where}.model neo_hookean takes one coefficient (C10), "
-                           f"got {mat.n_terms}")
+def _material(where, name, calibration, coefficients, bulk_shear_ratio):
+    """ReducedPolynomial from coefficients_mpa or, when they are empty, a calibration;
+    returns (material, source)."""
+    if coefficients:
+        source = "coefficients_mpa"
+    elif calibration:
+        calib = load_calibration(calibration)
+        coefficients, source = calib["coefficients_mpa"], calib["path"]
+    else:
+        raise FEInputError(f"{where}: give coefficients_mpa or a calibration")
+    mat = make_material(coefficients, bulk_shear_ratio=bulk_shear_ratio, name=name, where=where)
     return mat, source
 
 
-def parse_scene(scene):
-    """Validated settings of the FE part of a scene (a dict of plain values)."""
-    geo, msh = _section(scene, "geometry"), _section(scene, "mesh")
-    mat, load = _section(scene, "material"), _section(scene, "loading")
-    sol, out = _section(scene, "solver"), _section(scene, "output")
-    s = {"mesh_file": str(msh.get("file") or "")}
-    if not s["mesh_file"]:
-        for k in ("length_mm", "inner_radius_mm", "outer_radius_mm"):
-            s[k] = _number(geo, "geometry", k)
-        if not s["inner_radius_mm"] < s["outer_radius_mm"]:
-            raise FEInputError(f"geometry.inner_radius_mm ({s['inner_radius_mm']}) must be "
-                               f"smaller than geometry.outer_radius_mm ({s['outer_radius_mm']})")
-        for k in ("n_radial", "n_circumferential", "n_axial"):
-            s[k] = _number(msh, "mesh", k, integer=True)
-        s["sector"] = geo["sector"]
-        if s["sector"] not in ("full", "quarter"):
-            raise FEInputError(f"geometry.sector must be 'full' or 'quarter', got {s['sector']!r}")
-    ratio = mat.get("bulk_shear_ratio")
-    materials, sources = [], []
-    layers = mat.get("layers") or []
-    if layers:
-        if not isinstance(layers, list):
-            raise FEInputError("material.layers must be a list of tables")
-        bounds = []
-        for k, layer in enumerate(layers):
-            where = f"material.layers[{k}]"
-            if not isinstance(layer, dict):
-                raise FEInputError(f"{where} must be a table")
-            m, src = _material_from({"model": mat.get("model", MODEL), **layer}, where, ratio)
-            materials.append(m)
-            sources.append(src)
-            if k < len(layers) - 1:
-                bounds.append(_number(layer, where, "outer_radius_mm"))
-        if any(b2 <= b1 for b1, b2 in zip(bounds, bounds[1:])):
-            raise FEInputError("material.layers outer_radius_mm must increase")
-        s["layer_bounds"] = bounds
-    else:
-        m, src = _material_from(mat, "material", ratio)
-        materials, sources = [m], [src]
-        s["layer_bounds"] = []
-    s["materials"], s["material_sources"] = materials, sources
-    s["pressure_mpa"] = _number(load, "loading", "pressure_kpa", positive=False,
-                                minimum=0) * 1e-3
-    s["load_steps"] = _number(load, "loading", "load_steps", integer=True)
-    s["max_cutbacks"] = _number(load, "loading", "max_cutbacks", positive=False,
-                                integer=True, minimum=0)
-    s["ends"] = load["ends"]
-    if s["ends"] not in ("fixed", "free"):
-        raise FEInputError(f"loading.ends must be 'fixed' or 'free', got {s['ends']!r}")
-    from .solver import LINEAR_SOLVERS, SolverOptions
-    if sol["linear"] not in LINEAR_SOLVERS:
-        raise FEInputError(f"solver.linear must be one of {LINEAR_SOLVERS}, "
-                           f"got {sol['linear']!r}")
-    s["solver"] = SolverOptions(
-        linear=sol["linear"],
-        newton_rtol=_number(sol, "solver", "newton_rtol"),
-        newton_atol=_number(sol, "solver", "newton_atol", positive=False, minimum=0),
-        max_newton_iterations=_number(sol, "solver", "max_newton_iterations", integer=True))
-    items = out.get("items", [])
-    if not isinstance(items, (list, tuple)):
-        raise FEInputError("output.items must be a list")
-    s["write_xdmf"] = "fe_xdmf" in items
-    return s
+def build_materials(settings: MaterialSettings):
+    """(materials, sources, layer_bounds): one ReducedPolynomial per layer (one for a
+    homogeneous wall), where each came from, and the reference outer radii (mm) of all
+    layers but the last."""
+    if settings.model != MODEL:
+        raise FEInputError(f"material.model must be {MODEL!r}, got {settings.model!r}")
+    if not settings.layers:
+        mat, source = _material("material", "media", settings.calibration,
+                                settings.coefficients_mpa, settings.bulk_shear_ratio)
+        return [mat], [source], []
+    materials, sources, bounds = [], [], []
+    for k, layer in enumerate(settings.layers):
+        where = f"material.layers[{k}]"
+        mat, source = _material(where, layer.name, layer.calibration, layer.coefficients_mpa,
+                                layer.bulk_shear_ratio)
+        materials.append(mat)
+        sources.append(source)
+        if k < len(settings.layers) - 1:
+            r = layer.outer_radius_mm
+            if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) \
+                    or not r > 0:
+                raise FEInputError(f"{where}.outer_radius_mm must be a positive number, "
+                                   f"got {r!r}")
+            bounds.append(float(r))
+    if any(b2 <= b1 for b1, b2 in zip(bounds, bounds[1:])):
+        raise FEInputError("material.layers outer_radius_mm must increase")
+    return materials, sources, bounds
 
 
-def build_mesh(settings, comm):
-    from .mesh import read_mesh_file, tube_mesh
-
-    if settings["mesh_file"]:
-        return read_mesh_file(settings["mesh_file"], comm)
+def build_mesh(geometry: GeometrySettings, mesh: MeshSettings, comm):
+    """The FEMesh: the mesh file if given, else the structured tube."""
+    if mesh.file:
+        return read_mesh_file(mesh.file, comm)
     # mesh.n_circumferential counts the hexes around the full circumference (scene key);
     # a quarter sector has a quarter of them (tube_mesh takes the sector's own count).
-    nt = settings["n_circumferential"]
-    if settings["sector"] == "quarter":
-        if nt % 4:
-            raise FEInputError(f"mesh.n_circumferential = {nt} must be a multiple of 4 for a quarter sector")
-        nt //= 4
-    return tube_mesh(settings["length_mm"], settings["inner_radius_mm"],
-                     settings["outer_radius_mm"], settings["n_radial"],
-                     nt, settings["n_axial"], settings["sector"], comm)
+    nt = mesh.n_circumferential // 4 if geometry.sector == "quarter" else mesh.n_circumferential
+    return tube_mesh(geometry.length_mm, geometry.inner_radius_mm, geometry.outer_radius_mm,
+                     mesh.n_radial, nt, mesh.n_axial, geometry.sector, comm)
 
 
 def _cell_material(femesh, bounds):
-    """Layer index of every local cell from its reference centroid radius."""
-    from . import compat
-
-    mesh = femesh.mesh
-    n = mesh.topology.index_map(3).size_local + mesh.topology.index_map(3).num_ghosts
+    """Layer index of every local cell from its reference centroid radius (None: one layer)."""
     if not bounds:
         return None
+    mesh = femesh.mesh
+    n = mesh.topology.index_map(3).size_local + mesh.topology.index_map(3).num_ghosts
     x = mesh.geometry.x[compat.geometry_dofmap(mesh)[:n]].mean(axis=1)
     return np.searchsorted(np.asarray(bounds), np.hypot(x[:, 1], x[:, 2]))
 
 
-def run_pressurization(scene, out_dir, comm=None, progress=True, solver_overrides=None):
-    """Pressurise the scene's tube; write fe_history.h5 (and fe.xdmf); return the summary
-    blocks {"fe": {...}, "material": {...}}.
+@dataclasses.dataclass
+class _Ramp:
+    """What the load ramp leaves for the history: one entry per recorded state (the
+    reference first). ``displacements`` (N,3) arrays in input order on rank 0 only;
+    ``local_states`` (load, local dof array) on every rank, for the XDMF file."""
+    loads: list
+    pressures_mpa: list
+    displacements: list
+    local_states: list
+    solve_s: float = 0.0
 
-    ``solver_overrides``: extra SolverOptions fields (experiments, benchmarks).
-    """
-    from mpi4py import MPI
 
-    from . import history
-    from .solver import PressurizedTube
-
-    comm = MPI.COMM_WORLD if comm is None else comm
-    wall0 = time.perf_counter()
-    settings = parse_scene(scene)
-    if solver_overrides:
-        settings["solver"] = dataclasses.replace(settings["solver"], **solver_overrides)
-    out_dir = pathlib.Path(out_dir)
-    femesh = build_mesh(settings, comm)
-    geom = femesh.geometry
-    root_level = logging.root.level     # cffi/distutils raise the root log level on JIT
-    try:
-        problem = PressurizedTube(femesh, settings["materials"], settings["ends"],
-                                  settings["solver"],
-                                  _cell_material(femesh, settings["layer_bounds"]))
-    finally:
-        logging.root.setLevel(root_level)
-    gather = history.Gatherer(femesh, problem.V)
-    P = settings["pressure_mpa"]
-    loads, pressures, disp, local_steps = [0.0], [0.0], [], []
-    if comm.rank == 0:
-        disp.append(np.zeros((femesh.num_nodes, 3)))
-    local_steps.append((0.0, problem.u.x.array.copy()))
-
+def _ramp(problem, gather, femesh, loading, comm, progress) -> _Ramp:
+    """Pressurise in loading.load_steps steps, gathering the displacement after each."""
+    ramp = _Ramp([0.0], [0.0], [np.zeros((femesh.num_nodes, 3))] if comm.rank == 0 else [],
+                 [(0.0, problem.u.x.array.copy())])
     bar = None
     if progress and comm.rank == 0:
-        from tqdm import tqdm
-        bar = tqdm(total=settings["load_steps"], desc="FE load steps", unit="step",
-                   leave=False)
+        bar = tqdm(total=loading.load_steps, desc="FE load steps", unit="step", leave=False)
 
     def on_step(rec, u):
         U = gather.nodal(u)
-        loads.append(rec.load)
-        pressures.append(rec.pressure_mpa)
+        ramp.loads.append(rec.load)
+        ramp.pressures_mpa.append(rec.pressure_mpa)
         if comm.rank == 0:
-            disp.append(U)
-        local_steps.append((rec.load, u.x.array.copy()))
+            ramp.displacements.append(U)
+        ramp.local_states.append((rec.load, u.x.array.copy()))
         if bar is not None:
             bar.set_postfix(kPa=f"{rec.pressure_mpa * 1e3:.3f}", newton=rec.newton_iterations)
             bar.update(1)
 
-    t_solve = time.perf_counter()
+    t0 = time.perf_counter()
     try:
-        problem.pressurize(P, settings["load_steps"], settings["max_cutbacks"], on_step)
+        problem.pressurize(loading.pressure_kpa * 1e-3, loading.load_steps, loading.max_cutbacks,
+                           on_step)
     finally:
         if bar is not None:
             bar.close()
-    solve_s = time.perf_counter() - t_solve
-    sigma, centre = problem.cell_fields()
-    stress = gather.cellwise(sigma, (3, 3))
-    centres = gather.cellwise(centre, (3,))
+    ramp.solve_s = time.perf_counter() - t0
+    return ramp
 
-    radii = None
-    summary_radii = None
-    if comm.rank == 0:
-        nodes, cells = femesh.nodes, femesh.cells
-        radii = np.array([history.surface_radii(nodes, U, geom.inner_radius,
-                                                geom.outer_radius, femesh.tol) for U in disp])
-        x = nodes[:, 0]
-        end0, end1 = np.abs(x - geom.x0) < femesh.tol, np.abs(x - geom.x1) < femesh.tol
-        lz = 1.0 + (disp[-1][end1, 0].mean() - disp[-1][end0, 0].mean()) / geom.length
-        summary_radii = (float(radii[-1, 0]), float(radii[-1, 1]), float(lz))
-    summary_radii = comm.bcast(summary_radii, root=0)
 
-    mats = [m.summary() for m in settings["materials"]]
-    material_block = dict(mats[0])
-    material_block["source"] = settings["material_sources"][0]
-    if len(mats) > 1:
-        material_block["layers"] = [dict(m, name=mm.name, source=src) for m, mm, src in
-                                    zip(mats, settings["materials"],
-                                        settings["material_sources"])]
-    fe_block = {
+def _surface_radii(femesh, displacements):
+    """Rank 0: (S,2) mean deformed inner/outer radius per state and the final axial stretch;
+    (None, None) elsewhere."""
+    if femesh.nodes is None:
+        return None, None
+    geom, nodes, tol = femesh.geometry, femesh.nodes, femesh.tol
+    radii = np.array([history.surface_radii(nodes, U, geom.inner_radius, geom.outer_radius, tol)
+                      for U in displacements])
+    x = nodes[:, 0]
+    end0, end1 = np.abs(x - geom.x0) < tol, np.abs(x - geom.x1) < tol
+    U = displacements[-1]
+    return radii, 1.0 + (U[end1, 0].mean() - U[end0, 0].mean()) / geom.length
+
+
+def _material_block(materials, sources):
+    """The summary's material block: the first (or only) material, plus all layers."""
+    block = dict(materials[0].summary(), source=sources[0])
+    if len(materials) > 1:
+        block["layers"] = [dict(m.summary(), name=m.name, source=src)
+                           for m, src in zip(materials, sources)]
+    return block
+
+
+def _fe_block(settings, femesh, problem, ramp, radii, axial_stretch, comm):
+    geom = femesh.geometry
+    pressure_mpa = settings.loading.pressure_kpa * 1e-3
+    return {
         "cells": int(femesh.num_cells), "nodes": int(femesh.num_nodes),
-        "dofs": int(problem.num_dofs), "load_steps": int(settings["load_steps"]),
+        "dofs": int(problem.num_dofs), "load_steps": int(settings.loading.load_steps),
         "newton_iterations": int(problem.newton_iterations),
         "cutbacks": int(problem.cutbacks),
-        "inner_radius_mm": summary_radii[0], "outer_radius_mm": summary_radii[1],
-        "axial_stretch": summary_radii[2],
-        "pressure_mpa": float(P), "ends": settings["ends"], "sector": geom.sector,
-        "mesh": femesh.source,
+        "inner_radius_mm": radii[0], "outer_radius_mm": radii[1],
+        "axial_stretch": axial_stretch,
+        "pressure_mpa": float(pressure_mpa), "ends": settings.loading.ends,
+        "sector": geom.sector, "mesh": femesh.source,
         "reference": {"length_mm": geom.length, "inner_radius_mm": geom.inner_radius,
                       "outer_radius_mm": geom.outer_radius},
         "linear_solver": problem.linear, "ranks": comm.size,
-        "solve_s": solve_s,
+        "solve_s": ramp.solve_s,
+        "s_per_newton_iteration": ramp.solve_s / max(problem.newton_iterations, 1),
+        "timings": problem.timing_summary(),
     }
-    newton = max(problem.newton_iterations, 1)
-    fe_block["s_per_newton_iteration"] = solve_s / newton
-    fe_block["timings"] = problem.timing_summary()
 
-    attrs = {"units": "mm, N, MPa", "ends": settings["ends"], "sector": geom.sector,
-             "pressure_mpa": float(P), "material": material_block,
-             "scene": _jsonable(scene), "package_version": history.package_version()}
-    write_error = None
+
+def _write_history(path, settings, femesh, ramp, radii, stress, centres, material_block, comm):
+    """Rank 0 writes fe_history.h5; an OSError there is an FEInputError on every rank."""
+    error = None
     if comm.rank == 0:
+        attrs = {"units": "mm, N, MPa", "ends": settings.loading.ends,
+                 "sector": femesh.geometry.sector,
+                 "pressure_mpa": float(settings.loading.pressure_kpa * 1e-3),
+                 "material": material_block, "scene": settings.as_dict(),
+                 "package_version": history.package_version()}
         try:
-            out_dir.mkdir(parents=True, exist_ok=True)
-            cyl = history.cylindrical_components(stress, centres)
+            path.parent.mkdir(parents=True, exist_ok=True)
             history.write_history(
-                out_dir / history.HISTORY_NAME, nodes=femesh.nodes, cells=femesh.cells,
-                loads=loads, pressures=pressures, displacements=np.stack(disp),
+                path, nodes=femesh.nodes, cells=femesh.cells, loads=ramp.loads,
+                pressures=ramp.pressures_mpa, displacements=np.stack(ramp.displacements),
                 inner_radii=radii[:, 0], outer_radii=radii[:, 1], stress=stress,
-                stress_cylindrical=cyl, centre_deformed=centres, attrs=attrs)
+                centre_deformed=centres, attrs=attrs)
         except OSError as exc:
-            write_error = f"cannot write {out_dir / history.HISTORY_NAME}: {exc}"
-    write_error = comm.bcast(write_error, root=0)
-    if write_error:
-        raise FEInputError(write_error)
+            error = f"cannot write {path}: {exc}"
+    error = comm.bcast(error, root=0)
+    if error:
+        raise FEInputError(error)
+
+
+def run_pressurization(settings: FESettings, out_dir, comm=None, progress=True,
+                       solver_overrides=None):
+    """Pressurise the tube of ``settings``; write fe_history.h5 (and fe.xdmf) into
+    ``out_dir``; return the summary blocks {"fe": {...}, "material": {...}}.
+
+    ``solver_overrides``: {field: value} of SolverSettings replaced for this run
+    (experiments, benchmarks).
+    """
+    comm = MPI.COMM_WORLD if comm is None else comm
+    wall0 = time.perf_counter()
+    if solver_overrides:
+        settings = settings.replace(solver=solver_overrides)
+    out_dir = pathlib.Path(out_dir)
+    materials, sources, bounds = build_materials(settings.material)
+    femesh = build_mesh(settings.geometry, settings.mesh, comm)
+    root_level = logging.root.level     # cffi/distutils raise the root log level on JIT
+    try:
+        problem = PressurizedTube(femesh, materials, settings.loading.ends, settings.solver,
+                                  _cell_material(femesh, bounds))
+    finally:
+        logging.root.setLevel(root_level)
+    gather = history.Gatherer(femesh, problem.V)
+    ramp = _ramp(problem, gather, femesh, settings.loading, comm, progress)
+    sigma, centre = problem.cell_fields()
+    stress = gather.cellwise(sigma, (3, 3))
+    centres = gather.cellwise(centre, (3,))
+    radii, axial_stretch = _surface_radii(femesh, ramp.displacements)
+    final = comm.bcast(None if radii is None else
+                       (float(radii[-1, 0]), float(radii[-1, 1]), float(axial_stretch)), root=0)
+    material_block = _material_block(materials, sources)
+    fe_block = _fe_block(settings, femesh, problem, ramp, final[:2], final[2], comm)
+    _write_history(out_dir / history.HISTORY_NAME, settings, femesh, ramp, radii, stress,
+                   centres, material_block, comm)
     # file names relative to the run folder (a staged run is renamed after it is written)
     fe_block["history"] = history.HISTORY_NAME
-    if settings["write_xdmf"]:
-        history.write_xdmf(out_dir, femesh.mesh, problem.u, local_steps, [sigma])
+    if settings.output.write_xdmf:
+        history.write_xdmf(out_dir, femesh.mesh, problem.u, ramp.local_states, [sigma])
         fe_block["xdmf"] = history.XDMF_NAME
     fe_block["wall_s"] = time.perf_counter() - wall0
     return {"fe": fe_block, "material": material_block}
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (str, int, float, bool)) or obj is None:
-        return obj
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return str(obj)

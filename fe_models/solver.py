@@ -11,46 +11,13 @@ Jacobian (non-symmetric because of the follower load). A step that fails (Newton
 not converge, NaN, inverted cells) is halved, up to ``max_cutbacks`` times, after which
 ``ConvergenceError`` names the pressure reached.
 
-Linear solvers (``linear``):
-
-* ``lagged_lu``: right-preconditioned GMRES (true-residual norm) with a MUMPS LU of an
-  earlier Jacobian as preconditioner. The factorisation is reused across Newton
-  iterations and load steps and refreshed when GMRES needs more than ``lagged_max_its``
-  iterations (at the next iterate close to convergence, where a factorisation serves the
-  longest) or fails.
-* ``mumps``: LU with MUMPS, refactorised every Newton iteration (exact Newton).
-* ``gamg`` / ``hypre``: GMRES with smoothed-aggregation AMG (PETSc GAMG, rigid-body
-  near-nullspace) or BoomerAMG (nodal coarsening, rigid-body interpolation vectors),
-  reused while effective (rebuilt when the Krylov iteration count doubles or a solve
-  fails). Correct, but slow for near-incompressible material (docs/fe_models.md).
-* ``al_gamg``: flexible GMRES on the exact Jacobian K (true-residual norm) with an
-  augmented-Lagrangian preconditioner (``augmented``): the penalty kappa w dJ dJ of the
-  one-point volumetric term is written B^T D B (B: cells x dofs, rows w_c dJ_c/du,
-  D = diag((kappa - gamma) / w)), and the preconditioned vector is the displacement part
-  of an inner GMRES solve of the equivalent mixed system [K - B^T D B, B^T; D B, -I]
-  (cell pressures p = D B du), preconditioned block-triangularly by one GAMG V-cycle of
-  the Jacobian with kappa lowered to gamma = ``al_gamma`` x mu and a diagonal Schur
-  complement (``al_theta``). The inner iteration count still grows with the mesh (the
-  near-checkerboard pressure modes of Q1-P0 defeat the diagonal Schur complement); the
-  AMG is reused across Newton iterations and load steps (rebuilt when the inner
-  iterations per decade of residual reduction grow by ``pc_rebuild_factor`` or a solve
-  fails), B is re-assembled at every Newton iteration.
-* ``gmg``: GMRES with a geometric multigrid V-cycle (``multigrid``) on the structured
-  tube's vertex grid: coarse levels by halving the cell counts, trilinear index-space
-  prolongation, Galerkin coarse operators, smoothed by overlapping blocks of 3x3x3
-  vertices (81 dofs, enough to hold locally volume-preserving fields) with two Chebyshev
-  steps, MUMPS LU on the coarsest level. Its iteration count does not grow with the mesh
-  at kappa/mu = 1000 (cost per Newton iteration ~ dofs^1.05 over 28k-121k dofs), but it
-  grows with kappa (coarse-grid locking) and it is 3-5x slower than ``lagged_lu`` up to
-  121k dofs (``multigrid``). Serial, ``tube_mesh`` meshes only; reused and rebuilt like
-  ``gamg``.
-* ``auto``: on a serial ``tube_mesh`` mesh ``lagged_lu`` up to ``AUTO_GMG_DOFS`` (1M) dofs,
-  ``gmg`` beyond (its cost per Newton iteration grows as dofs^1.05-1.2, the LU's as
-  dofs^1.35-1.42: the fits cross near 1M dofs); otherwise ``lagged_lu`` up to
-  ``AUTO_DIRECT_DOFS`` (1.5M, the LU's memory), ``gamg`` beyond.
-
-Krylov tolerances follow Eisenstat-Walker (inexact Newton) below ``krylov_rtol_max`` and
-are never tighter than the Newton tolerance needs.
+Linear solvers (``SolverSettings.linear``; docs/fe_models.md has when each is chosen and
+what it costs): ``lagged_lu`` (GMRES preconditioned by a reused MUMPS LU of an earlier
+Jacobian), ``mumps`` (a fresh LU every iteration: exact Newton), ``gamg`` (GMRES + PETSc
+smoothed-aggregation AMG with the rigid-body near-nullspace), ``gmg`` (GMRES + the
+geometric multigrid of ``multigrid`` on a serial structured tube), and ``auto`` (see
+``PressurizedTube.choose_linear``). Krylov tolerances follow Eisenstat-Walker (inexact
+Newton) below ``krylov_rtol_max`` and are never tighter than the Newton tolerance needs.
 
 Rigid motion is removed by exact symmetry conditions of the axisymmetric problem:
 u_z = 0 on the plane z = 0, u_y = 0 on the plane y = 0 (both cut planes of the quarter
@@ -78,20 +45,20 @@ from . import compat
 from .errors import ConvergenceError, FEInputError
 from .material import cauchy_stress, isochoric_energy, kinematics, volumetric_energy
 from .mesh import END_X0, END_X1, LUMEN
+from .multigrid import TubeMultigrid, tube_shape
+from .settings import LINEAR_SOLVERS, SolverSettings
 
-LINEAR_SOLVERS = ("auto", "mumps", "lagged_lu", "gamg", "hypre", "al_gamg", "gmg")
 AUTO_DIRECT_DOFS = 1_500_000   # beyond this the LU's memory (~2 GB per 250k dofs) grows
 # auto on a serial tube_mesh: gmg beyond this. Measured to 258k dofs, gmg's cost per Newton
 # iteration grows as dofs^1.05 and the lagged LU's as dofs^1.42 (upper halves of the
 # benchmark ladder; gmg 1.7x slower at 258k): the two fits cross near 1.05M dofs.
 AUTO_GMG_DOFS = 1_000_000
 _DEBUG = bool(os.environ.get("FE_MODELS_DEBUG"))
-ENDS = ("fixed", "free")
 # The hyperelastic kernels are dominated by pow() and divisions; -ffast-math makes them
 # about 4x faster (checked: same matrix to round-off). Compile-only flag: the JIT modules
 # are not linked with crtfastmath, so the process's floating-point mode is unchanged.
 JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2", "-ffast-math"]}
-# smoothed-aggregation AMG (gamg, and the inner AMG of al_gamg)
+# smoothed-aggregation AMG of gamg
 GAMG_OPTIONS = {"pc_gamg_type": "agg", "pc_gamg_agg_nsmooths": 1, "pc_gamg_threshold": 0.02,
                 "mg_levels_ksp_type": "chebyshev", "mg_levels_pc_type": "jacobi",
                 "mg_levels_ksp_max_it": 2}
@@ -99,68 +66,11 @@ GAMG_OPTIONS = {"pc_gamg_type": "agg", "pc_gamg_agg_nsmooths": 1, "pc_gamg_thres
 
 def _is_tube_mesh(femesh) -> bool:
     """True for a mesh made by ``fe_models.mesh.tube_mesh`` (what ``gmg`` needs)."""
-    from .multigrid import tube_shape
     try:
         tube_shape(femesh)
     except FEInputError:
         return False
     return True
-
-
-@dataclasses.dataclass
-class SolverOptions:
-    linear: str = "auto"
-    newton_rtol: float = 1e-9
-    newton_atol: float = 1e-12
-    max_newton_iterations: int = 30
-    # inexact Newton (Krylov solvers only): the largest Krylov rtol (Eisenstat-Walker
-    # below it). None: 1e-3 for lagged_lu (measured: fewest GMRES iterations for the
-    # same Newton count) and al_gamg (measured: fewer inner iterations in total than
-    # with 1e-2, and no failed first iterate at kappa/mu = 1e4), 1e-2 for the AMG solvers.
-    krylov_rtol_max: float | None = None
-    krylov_rtol_min: float = 1e-10
-    krylov_max_it: int | None = None   # None: 40 for lagged_lu/al_gamg, 400 for the AMG
-    lagged_max_its: int = 15           # refactorise when GMRES needs more iterations,
-    lagged_defer_ratio: float = 1e-2   # at the next iterate with |R| below this x |R_0|
-    pc_rebuild_factor: float = 2.0     # rebuild the AMG when its iterations grow this much
-    quadrature_degree: int = 2         # isochoric part (2 -> 2x2x2 Gauss)
-    volumetric_quadrature_degree: int = 1   # 1: one point (no locking); 2: full (locks)
-    al_gamma: float = 10.0             # al_gamg: bulk modulus of the AMG operator / mu
-    al_theta: float = 2.0              # al_gamg: Schur diagonal, see fe_models.augmented
-    al_inner_max_it: int = 300         # al_gamg: iteration limit of one inner mixed solve
-    gmg_smoother: str = "chebyshev"    # gmg: "chebyshev", "multiplicative" or "pbjacobi"
-    gmg_coarse_dofs: int = 3000        # gmg: coarsen until a level has at most this many dofs
-
-    def validate(self):
-        if self.linear not in LINEAR_SOLVERS:
-            raise FEInputError(f"solver.linear must be one of {LINEAR_SOLVERS}, "
-                               f"got {self.linear!r}")
-        for name in ("newton_rtol", "newton_atol"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise FEInputError(f"solver.{name} must be a non-negative number, got {v!r}")
-        if self.newton_rtol == 0 and self.newton_atol == 0:
-            raise FEInputError("solver.newton_rtol and solver.newton_atol cannot both be 0")
-        for name in ("al_gamma", "al_theta"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool)
-                    and math.isfinite(v) and v > 0):
-                raise FEInputError(f"solver.{name} must be a positive number, got {v!r}")
-        from .multigrid import TubeMultigrid
-        if self.gmg_smoother not in TubeMultigrid.SMOOTHERS:
-            raise FEInputError(f"solver.gmg_smoother must be one of {TubeMultigrid.SMOOTHERS}, "
-                               f"got {self.gmg_smoother!r}")
-        n = self.gmg_coarse_dofs
-        if not (isinstance(n, int) and not isinstance(n, bool) and n > 0):
-            raise FEInputError(f"solver.gmg_coarse_dofs must be a positive integer, got {n!r}")
-        n = self.al_inner_max_it
-        if not (isinstance(n, int) and not isinstance(n, bool) and n > 0):
-            raise FEInputError(f"solver.al_inner_max_it must be a positive integer, got {n!r}")
-        n = self.max_newton_iterations
-        if not (isinstance(n, int) and not isinstance(n, bool) and n > 0):
-            raise FEInputError(f"solver.max_newton_iterations must be a positive integer, "
-                               f"got {n!r}")
-        return self
 
 
 @dataclasses.dataclass
@@ -200,32 +110,43 @@ def _rigid_body_modes(V):
 
 
 class PressurizedTube:
-    """The FE problem of one scene: forms, boundary conditions, linear solver.
+    """The FE problem of one run: forms, boundary conditions, linear solver.
 
-    ``materials``: list of ReducedPolynomial; ``cell_material``: index into it for every
+    ``materials``: list of ReducedPolynomial; ``ends``: "fixed" or "free";
+    ``solver``: SolverSettings; ``cell_material``: index into ``materials`` for every
     local cell (owned and ghost), or None for a single material.
     """
 
-    def __init__(self, femesh, materials, ends="fixed", options=None, cell_material=None):
-        if ends not in ENDS:
-            raise FEInputError(f"loading.ends must be one of {ENDS}, got {ends!r}")
+    def __init__(self, femesh, materials, ends, solver: SolverSettings, cell_material=None):
         self.femesh = femesh
         self.mesh = mesh = femesh.mesh
         self.comm = mesh.comm
         self.ends = ends
-        self.options = (options or SolverOptions()).validate()
-        if self.options.linear == "gmg":
-            from .multigrid import tube_shape
-            tube_shape(femesh)                 # FEInputError for a mesh that is not a tube_mesh
-            if self.comm.size > 1:
-                raise FEInputError(f"solver.linear = 'gmg' runs on one MPI rank, got "
-                                   f"{self.comm.size}")
+        self.options = solver
         self.materials = list(materials)
         V = self.V = compat.vector_space(mesh, 1)
         self.u = dolfinx.fem.Function(V, name="displacement")
         self.num_dofs = V.dofmap.index_map.size_global * V.dofmap.index_map_bs
+        self.linear = self.choose_linear()
+        self.pressure = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
+        c = self._material_fields(cell_material)
+        self._forms(c)
+        self.bcs = self._boundary_conditions()
+        self.unit_load_norm = self._unit_load_norm()
+        # blocked storage (3x3 per node pair) makes insertion and LU faster; the multigrid
+        # preconditioners want AIJ
+        self.A = compat.create_matrix(self.a, "aij" if self.linear in ("gamg", "gmg") else "baij")
+        self.b = compat.create_vector(self.R)
+        self.dx = self.b.duplicate()
+        self._gmg = None
+        self._setup_ksp()
+        # one record per Newton iteration (residual, Jacobian, linear solve)
+        self.iteration_log = []
 
-        # material parameters as cell-wise constants (one form for all layers)
+    def _material_fields(self, cell_material):
+        """Cell-wise (DG0) C_i0 and D1, so one compiled form serves any number of layers;
+        returns C_i0 as a UFL vector."""
+        mesh = self.mesh
         nmax = max(m.n_terms for m in self.materials)
         self.coef = dolfinx.fem.Function(compat.vector_dg0_space(mesh, nmax), name="C_i0")
         self.d1 = dolfinx.fem.Function(compat.scalar_dg0_space(mesh), name="D1")
@@ -239,55 +160,40 @@ class PressurizedTube:
         self.coef.x.array.reshape(-1, nmax)[cd] = table[idx]
         cd1 = compat.cell_dofs(self.d1.function_space, 1)[:, 0]
         self.d1.x.array[cd1] = np.array([m.d1 for m in self.materials])[idx]
-        self._mu_q = np.zeros_like(self.d1.x.array)     # shear modulus, in D1's dof order
-        self._mu_q[cd1] = np.array([m.shear_modulus for m in self.materials])[idx]
-        self.pressure = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
+        return ufl.as_vector([self.coef[i] for i in range(nmax)])
 
-        # forms
-        u, v, du = self.u, ufl.TestFunction(V), ufl.TrialFunction(V)
+    def _forms(self, c):
+        """Residual, Jacobian, lumen load and the cell-centre expressions (compiled)."""
+        mesh, V, u = self.mesh, self.V, self.u
+        v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
         F, J = kinematics(u)
-        c = ufl.as_vector([self.coef[i] for i in range(nmax)])
-        q = self.options.quadrature_degree
-        dx_iso = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": q})
+        dx_iso = ufl.Measure("dx", domain=mesh,
+                             metadata={"quadrature_degree": self.options.quadrature_degree})
         dx_vol = ufl.Measure("dx", domain=mesh, metadata={
             "quadrature_degree": self.options.volumetric_quadrature_degree})
-        ds = ufl.Measure("ds", domain=mesh, subdomain_data=femesh.facet_tags,
+        ds = ufl.Measure("ds", domain=mesh, subdomain_data=self.femesh.facet_tags,
                          metadata={"quadrature_degree": 2})
         N = ufl.FacetNormal(mesh)
         energy = isochoric_energy(F, J, c) * dx_iso + volumetric_energy(J, self.d1) * dx_vol
         traction = self.pressure * J * ufl.inv(F).T * N
         residual = ufl.derivative(energy, u, v) + ufl.inner(traction, v) * ds(LUMEN)
-        jacobian = ufl.derivative(residual, u, du)
-        self._ufl = {"du": du, "v": v, "F": F, "J": J, "dx_vol": dx_vol}
         self.R = compat.form(residual, JIT_OPTIONS)
-        self.a = compat.form(jacobian, JIT_OPTIONS)
-        unit_load = ufl.inner(N, v) * ds(LUMEN)          # |f_ext| per unit pressure
-        b1 = compat.assemble_vector(compat.form(unit_load))
-        b1.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-
-        self.bcs = self._boundary_conditions()
-        compat.set_bc(b1, self.bcs)
-        self.unit_load_norm = b1.norm()
-        b1.destroy()
-
+        self.a = compat.form(ufl.derivative(residual, u, du), JIT_OPTIONS)
+        self._unit_load = compat.form(ufl.inner(N, v) * ds(LUMEN))   # f_ext per unit pressure
         # cell-centre stress and deformed centre (for the history)
         self.sigma = dolfinx.fem.Function(compat.tensor_dg0_space(mesh), name="stress")
         self.centre = dolfinx.fem.Function(compat.vector_dg0_space(mesh), name="centre")
         self._sigma_expr = compat.expression(cauchy_stress(F, J, c, self.d1), [[0.5, 0.5, 0.5]])
         self._centre_expr = compat.expression(ufl.SpatialCoordinate(mesh) + u, [[0.5, 0.5, 0.5]])
 
-        self.linear = self._choose_linear()
-        # blocked storage (3x3 per node pair) makes insertion and LU faster; the AMG
-        # preconditioners want AIJ
-        amg = self.linear in ("gamg", "hypre", "al_gamg", "gmg")
-        self.A = compat.create_matrix(self.a, "aij" if amg else "baij")
-        self.b = compat.create_vector(self.R)
-        self.dx = self.b.duplicate()
-        self._al = None
-        self._gmg = None
-        self._setup_ksp()
-        # one record per Newton iteration (residual, Jacobian, linear solve)
-        self.iteration_log = []
+    def _unit_load_norm(self):
+        """|f_ext| per unit pressure, Dirichlet rows removed (scales the Newton tolerance)."""
+        b1 = compat.assemble_vector(self._unit_load)
+        b1.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        compat.set_bc(b1, self.bcs)
+        norm = b1.norm()
+        b1.destroy()
+        return norm
 
     # ------------------------------------------------------------------ boundary conditions
     def _boundary_conditions(self):
@@ -340,8 +246,18 @@ class PressurizedTube:
         return bcs
 
     # ------------------------------------------------------------------ linear solver
-    def _choose_linear(self):
+    def choose_linear(self):
+        """The linear solver to use: ``options.linear``, or for "auto" on a serial
+        ``tube_mesh`` mesh lagged_lu up to AUTO_GMG_DOFS dofs and gmg beyond, on other
+        meshes lagged_lu up to AUTO_DIRECT_DOFS and gamg beyond."""
         lin = self.options.linear
+        if lin not in LINEAR_SOLVERS:
+            raise FEInputError(f"solver.linear must be one of {LINEAR_SOLVERS}, got {lin!r}")
+        if lin == "gmg":
+            tube_shape(self.femesh)            # FEInputError for a mesh that is not a tube_mesh
+            if self.comm.size > 1:
+                raise FEInputError(f"solver.linear = 'gmg' runs on one MPI rank, got "
+                                   f"{self.comm.size}")
         if lin == "auto":
             if self.comm.size == 1 and _is_tube_mesh(self.femesh):
                 lin = "lagged_lu" if self.num_dofs <= AUTO_GMG_DOFS else "gmg"
@@ -349,19 +265,7 @@ class PressurizedTube:
                 lin = "lagged_lu" if self.num_dofs <= AUTO_DIRECT_DOFS else "gamg"
         return lin
 
-    def _make_al(self, prefix):
-        from .augmented import AugmentedLagrangianPC
-        g = self._ufl
-        return AugmentedLagrangianPC(
-            self.u, g["du"], g["v"], g["F"], g["J"], g["dx_vol"], self.d1.function_space,
-            self.bcs,
-            kappa=2.0 / self.d1.x.array, mu=self._mu_q, gamma=self.options.al_gamma,
-            theta=self.options.al_theta, near_nullspace=_rigid_body_modes(self.V),
-            prefix=prefix, amg_options=GAMG_OPTIONS,
-            inner_max_it=self.options.al_inner_max_it, jit_options=JIT_OPTIONS)
-
     def _make_gmg(self):
-        from .multigrid import TubeMultigrid, tube_shape
         nr, nt, nx, _ = tube_shape(self.femesh)
         n_owned = self.V.dofmap.index_map.size_local
         constrained = np.zeros(3 * n_owned, dtype=bool)
@@ -378,58 +282,42 @@ class PressurizedTube:
         ksp.setOperators(self.A)
         pc = ksp.getPC()
         self._rtol_max = 0.0
+        o = self.options
+        prefix = f"fe_models_{id(self)}_"
+        ksp.setOptionsPrefix(prefix)
+        opts = PETSc.Options()
         if self.linear == "mumps":
             ksp.setType("preonly")
             pc.setType("lu")
             pc.setFactorSolverType("mumps")
         else:
-            if self.linear in ("gamg", "hypre"):
-                self.A.setNearNullSpace(_rigid_body_modes(self.V))
             ksp.setType("gmres")
             ksp.setPCSide(PETSc.PC.Side.RIGHT)
             ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
-            o = self.options
-            # lagged_lu and al_gamg: few, expensive Krylov iterations (see SolverOptions)
-            few = self.linear in ("lagged_lu", "al_gamg")
+            # lagged_lu: few, expensive Krylov iterations (see SolverSettings)
+            few = self.linear == "lagged_lu"
             self._rtol_max = o.krylov_rtol_max or (1e-3 if few else 1e-2)
             ksp.setTolerances(rtol=self._rtol_max, atol=0.0,
                               max_it=o.krylov_max_it or (40 if few else 400))
-            opts = PETSc.Options()
-            prefix = f"fe_models_{id(self)}_"
-            ksp.setOptionsPrefix(prefix)
             opts[f"{prefix}ksp_gmres_restart"] = 200
             if self.linear == "lagged_lu":
                 pc.setType("lu")
                 pc.setFactorSolverType("mumps")
             elif self.linear == "gamg":
+                self.A.setNearNullSpace(_rigid_body_modes(self.V))
                 pc.setType("gamg")
                 for k, v in GAMG_OPTIONS.items():
                     opts[prefix + k] = v
-            elif self.linear == "gmg":
+            else:
                 self._gmg = self._make_gmg()
                 self._gmg.configure(pc, prefix)
-            elif self.linear == "al_gamg":
-                # the preconditioner is an inner Krylov solve: flexible GMRES outside
-                ksp.setType("fgmres")
-                self._al = self._make_al(prefix + "al_")
-                pc.setType(PETSc.PC.Type.PYTHON)
-                pc.setPythonContext(self._al)
-            else:
-                pc.setType("hypre")
-                pc.setHYPREType("boomeramg")
-                opts[f"{prefix}pc_hypre_boomeramg_nodal_coarsen"] = 6
-                opts[f"{prefix}pc_hypre_boomeramg_vec_interp_variant"] = 3
-                opts[f"{prefix}pc_hypre_boomeramg_strong_threshold"] = 0.5
-                opts[f"{prefix}pc_hypre_boomeramg_coarsen_type"] = "HMIS"
-                opts[f"{prefix}pc_hypre_boomeramg_interp_type"] = "ext+i"
-                opts[f"{prefix}pc_hypre_boomeramg_P_max"] = 4
-                opts[f"{prefix}pc_hypre_boomeramg_agg_nl"] = 1
+        for k, v in o.petsc_options.items():
+            opts[prefix + k] = v
+        if self.linear != "mumps" or o.petsc_options:
             ksp.setFromOptions()
         self._need_pc = True
         self._want_pc = False
         self._its_after_setup = None
-        self._rate_after_setup = None
-        self._inner_its = 0
 
     # ------------------------------------------------------------------ Newton
     def _residual(self):
@@ -452,18 +340,9 @@ class PressurizedTube:
             ksp.setTolerances(rtol=rtol)
             pc.setReusePreconditioner(not self._need_pc)
         setup = self._need_pc or self.linear == "mumps"
-        if self._al is not None:
-            # B (and the mixed operator) at the current state; A_gamma's AMG when asked
-            self._al.update(self.A, rebuild=self._need_pc)
-            self._al.inner_rtol = min(max(rtol, self.options.krylov_rtol_min), 0.1)
         ksp.solve(self.b, self.dx)
         its = ksp.getIterationNumber()
         reason = ksp.getConvergedReason()
-        self._inner_its = 0
-        if self._al is not None:
-            self._inner_its = self._al.inner_iterations
-            # the AMG's quality: inner iterations per decade of residual reduction
-            rate = self._inner_its / max(1.0, -math.log10(max(rtol, 1e-16)))
         if self.linear != "mumps":
             if self._need_pc:
                 self._its_after_setup = max(its, 1)
@@ -475,12 +354,6 @@ class PressurizedTube:
                     self._need_pc = True
                 elif its > limit:
                     self._want_pc = True
-            elif self._al is not None:
-                if setup:
-                    self._rate_after_setup = rate
-                limit = self.options.pc_rebuild_factor * self._rate_after_setup + 5
-                if reason < 0 or rate > limit:
-                    self._need_pc = True
             else:
                 limit = self.options.pc_rebuild_factor * self._its_after_setup + 5
                 if reason < 0 or its > limit:
@@ -498,8 +371,6 @@ class PressurizedTube:
             "jacobian_s": sum(r["jacobian_s"] for r in log),
             "linear_solve_s": sum(r["solve_s"] for r in log),
             "krylov_iterations": sum(r["krylov_iterations"] for r in log),
-            # al_gamg: GMRES iterations of the inner mixed solves (one V-cycle each)
-            "inner_krylov_iterations": sum(r.get("inner_krylov_iterations", 0) for r in log),
             "preconditioner_setups": len(setups),
             "solve_with_setup_s": sum(r["solve_s"] for r in setups),
             "solve_reusing_s": sum(r["solve_s"] for r in reuse),
@@ -546,7 +417,6 @@ class PressurizedTube:
             t3 = time.perf_counter()
             self.iteration_log.append({"residual_s": t1 - t0, "jacobian_s": t2 - t1,
                                        "solve_s": t3 - t2, "krylov_iterations": its,
-                                       "inner_krylov_iterations": self._inner_its,
                                        "pc_setup": bool(setup), "residual": r})
             if reason < 0 and self.linear == "mumps":
                 raise _NewtonFailure(f"linear solver failed (reason {reason})")
@@ -561,17 +431,6 @@ class PressurizedTube:
         ``on_step(record, u)`` is called after every converged nominal step. Returns the
         list of StepRecord (without the reference state).
         """
-        if not (isinstance(load_steps, int) and not isinstance(load_steps, bool)
-                and load_steps > 0):
-            raise FEInputError(f"loading.load_steps must be a positive integer, "
-                               f"got {load_steps!r}")
-        if not (isinstance(max_cutbacks, int) and not isinstance(max_cutbacks, bool)
-                and max_cutbacks >= 0):
-            raise FEInputError(f"loading.max_cutbacks must be a non-negative integer, "
-                               f"got {max_cutbacks!r}")
-        if not (math.isfinite(pressure_mpa) and pressure_mpa >= 0):
-            raise FEInputError(f"loading.pressure_kpa must be >= 0 and finite, "
-                               f"got {pressure_mpa * 1e3!r}")
         uvec = compat.petsc_vec(self.u)
         saved = uvec.duplicate()
         t = 0.0

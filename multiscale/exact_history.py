@@ -11,14 +11,15 @@ import json
 
 import numpy as np
 
+from coupling import FEHistory
+from coupling.meshes import tube_hex_mesh
+from fe_models.exact import through_wall_stress, tube_inflation_exact
+
 
 def exact_tube_history(coefficients, length, inner_radius, outer_radius, pressure_mpa, ends,
                        n_radial=8, n_circumferential=64, n_axial=36, load_steps=5):
-    """FEHistory (coupling.FEHistory) of the exact inflation, S = load_steps + 1 states."""
-    from coupling import FEHistory
-    from coupling.meshes import tube_hex_mesh
-    from fe_models.exact import through_wall_stress, tube_inflation_exact
-
+    """FEHistory (coupling.FEHistory) of the exact inflation, S = load_steps + 1 states;
+    lengths mm, pressure MPa, its stress_cylindrical the exact through-wall stresses."""
     nodes, cells = tube_hex_mesh(length, inner_radius, outer_radius, n_radial,
                                  n_circumferential, n_axial)
     R = np.hypot(nodes[:, 1], nodes[:, 2])

@@ -1,17 +1,16 @@
-"""Extremes of the coupling (issue 5, item 2): agents exactly on hex faces, edges and nodes
-and just outside the mesh; NaN in positions, nodes and FE history files; degenerate,
+"""Extremes of the coupling: agents exactly on hex faces, edges and nodes and just outside
+the mesh; NaN in positions and nodes (NaN in FE history files: test_coupling_fe_history.py); degenerate,
 tangled and inverted hexes; a zero-pressure (all-zero) FE history that must move nothing.
 
 Independent expectations: the owner of a point on a shared entity is computed here from the
 connectivity (lowest index of the cells holding all the entity's nodes); the displacement at
 a point is an affine field evaluated directly at the point.
 """
-import h5py
 import numpy as np
 import pytest
 
 from coupling import (CouplingError, FEHistory, build_interpolation, interpolation_operator, locate,
-                      read_fe_history)
+                      read_fe_history, write_fe_history)
 from coupling.meshes import box_hex_mesh, tube_hex_mesh
 
 AFFINE_A = np.array([[0.3, -0.2, 0.1], [0.05, 0.4, -0.3], [-0.1, 0.2, 0.25]])
@@ -213,54 +212,12 @@ def _history(nodes, cells, S=3, displacement=None):
                      centre_deformed=nodes[cells].mean(axis=1), attrs={"ends": "fixed"})
 
 
-def _write_raw(path, h):
-    with h5py.File(path, "w") as f:
-        for name, ds in {"nodes": "/mesh/nodes", "cells": "/mesh/cells", "load": "/steps/load",
-                         "pressure_mpa": "/steps/pressure_mpa", "displacement": "/steps/displacement",
-                         "inner_radius_mm": "/steps/inner_radius_mm", "outer_radius_mm": "/steps/outer_radius_mm",
-                         "stress": "/cells/stress", "stress_cylindrical": "/cells/stress_cylindrical",
-                         "centre_deformed": "/cells/centre_deformed"}.items():
-            f.create_dataset(ds, data=getattr(h, name))
-        f.attrs["ends"] = '"fixed"'
-
-
-@pytest.mark.parametrize("where", ["displacement", "nodes", "load"])
-def test_nan_in_fe_history_file_is_a_clear_error(tmp_path, where):
-    nodes, cells = coarse_tube()
-    h = _history(nodes, cells)
-    h.displacement[2] = 1e-3 * nodes
-    arr = getattr(h, where)
-    if where == "displacement":
-        arr[2, 11, 1] = np.nan
-    elif where == "nodes":
-        arr[11, 1] = np.nan
-    else:
-        arr[1] = np.nan
-    path = tmp_path / "fe_history.h5"
-    _write_raw(path, h)
-    ds = {"displacement": "/steps/displacement", "nodes": "/mesh/nodes", "load": "/steps/load"}[where]
-    with pytest.raises(CouplingError, match=rf"{ds} holds NaN or infinite values"):
-        read_fe_history(path)
-
-
-@pytest.mark.parametrize("where", ["stress", "stress_cylindrical", "inner_radius_mm"])
-def test_nan_in_fe_history_stress_or_radius_is_a_clear_error(tmp_path, where):
-    nodes, cells = coarse_tube()
-    h = _history(nodes, cells)
-    arr = getattr(h, where)
-    arr.reshape(-1)[-1] = np.nan
-    path = tmp_path / "fe_history.h5"
-    _write_raw(path, h)
-    with pytest.raises(CouplingError, match="NaN"):
-        read_fe_history(path)
-
-
 def test_inverted_hex_in_fe_history_is_named_when_coupling(tmp_path):
     nodes, cells = coarse_tube()
     cells = cells.copy()
     cells[21] = cells[21][[2, 3, 0, 1, 6, 7, 4, 5]]  # mirrored in ξ1 (r)
     path = tmp_path / "fe_history.h5"
-    _write_raw(path, _history(nodes, cells))
+    write_fe_history(path, _history(nodes, cells))
     h = read_fe_history(path)  # the file itself is consistent; geometry is checked on use
     with pytest.raises(CouplingError, match=r"cell 21 is inverted"):
         build_interpolation(h.nodes, h.cells, [[1.0, 1.5, 0.1]])

@@ -1,4 +1,4 @@
-"""Extremes of the FE model (issue 5, item 2), on a coarse 2 × 16 × 2 tube (MUMPS, < 1 s a
+"""Extremes of the FE model, on a coarse 2 × 16 × 2 tube (MUMPS, < 1 s a
 solve): pressure 0, 10× and 100× the physiological 13.332 kPa, bulk/shear ratio 10 … 10⁴,
 mesh files with degenerate or inverted hexes.
 
@@ -11,7 +11,7 @@ At κ/μ = 10³ and 1333 kPa the FE does NOT approach the incompressible solutio
 0.091 mm under refinement): p/κ = 3 %, the material is measurably compressible there, so the
 high-pressure checks use κ/μ = 10⁴.
 """
-import math
+import dataclasses
 
 import meshio
 import numpy as np
@@ -23,6 +23,8 @@ fe_material = pytest.importorskip("fe_models.material")
 fe_solver = pytest.importorskip("fe_models.solver")
 fe_exact = pytest.importorskip("fe_models.exact")
 from fe_models.errors import ConvergenceError, FEInputError  # noqa: E402
+from multiscale.fe_settings import fe_settings  # noqa: E402
+from multiscale.scene import load_scene  # noqa: E402
 
 # a stiffening reduced polynomial (C10, C60) of the media's kind, MPa
 C = [0.02, 0.0, 0.0, 0.0, 0.0, 20.0]
@@ -30,6 +32,7 @@ L, RI, RO = 4.5, 1.26, 2.32
 P_PHYS = 0.013332  # MPa
 COARSE, FINER = (2, 16, 2), (4, 32, 2)
 _MESHES = {}
+MUMPS = dataclasses.replace(fe_settings(load_scene()).solver, linear="mumps")
 
 
 def femesh(shape):
@@ -40,8 +43,7 @@ def femesh(shape):
 
 def solve(pressure, ratio=1e4, shape=COARSE, load_steps=2, max_cutbacks=6):
     mat = fe_material.make_material(C, bulk_shear_ratio=ratio)
-    pt = fe_solver.PressurizedTube(femesh(shape), [mat], ends="fixed",
-                                   options=fe_solver.SolverOptions(linear="mumps"))
+    pt = fe_solver.PressurizedTube(femesh(shape), [mat], "fixed", MUMPS)
     pt.pressurize(pressure, load_steps, max_cutbacks)
     return pt
 
@@ -86,6 +88,7 @@ def test_tiny_pressure_is_linear_and_finite():
     assert 0 < ri - RI < 1e-9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("factor", [10, 100])
 def test_high_pressure_converges_by_cutback_to_the_exact_radii_or_names_the_pressure_reached(factor):
     p = factor * P_PHYS
@@ -145,17 +148,13 @@ def test_bulk_shear_ratio_10_to_1e4_no_locking():
 
 # ---------------------------------------------------------------- mesh files
 
-DOLFINX_TO_VTK_HEX = [0, 1, 3, 2, 4, 5, 7, 6]
-
-
 def write_inp(path, nodes, cells_dolfinx):
-    cells = np.asarray(cells_dolfinx)[:, DOLFINX_TO_VTK_HEX]
+    cells = np.asarray(cells_dolfinx)[:, fe_mesh.DOLFINX_TO_VTK_HEX]
     meshio.write(str(path), meshio.Mesh(nodes, [("hexahedron", cells)]), file_format="abaqus")
 
 
 def tube_arrays():
-    from coupling.meshes import tube_hex_mesh
-    nodes, cells = tube_hex_mesh(L, RI, RO, 2, 16, 2)
+    nodes, cells = fe_mesh.tube_arrays(L, RI, RO, 2, 16, 2)
     return nodes, cells.copy()
 
 
@@ -168,7 +167,6 @@ def test_mesh_file_round_trip_is_accepted(tmp_path):
 
 def test_mesh_file_with_degenerate_hex_names_the_cell(tmp_path):
     nodes, cells = tube_arrays()
-    nodes = nodes.copy()
     # flatten cell 9: its four ξ2 = 1 vertices onto its ξ2 = 0 face (distinct nodes, zero volume)
     nodes = np.vstack([nodes, nodes[cells[9, :4]]])
     cells[9, 4:] = np.arange(len(nodes) - 4, len(nodes))
@@ -177,17 +175,9 @@ def test_mesh_file_with_degenerate_hex_names_the_cell(tmp_path):
         fe_mesh.read_mesh_file(tmp_path / "flat.inp")
 
 
-def test_mesh_file_with_inverted_hex_names_the_cell(tmp_path):
+def test_mesh_file_with_inverted_hex_is_an_error_naming_the_cell(tmp_path):
     nodes, cells = tube_arrays()
     cells[13] = cells[13][[1, 0, 3, 2, 5, 4, 7, 6]]
     write_inp(tmp_path / "inv.inp", nodes, cells)
-    with pytest.raises(FEInputError, match=r"cell 13\b"):
-        fe_mesh.read_mesh_file(tmp_path / "inv.inp")
-
-
-def test_mesh_file_with_inverted_hex_is_an_error(tmp_path):
-    nodes, cells = tube_arrays()
-    cells[13] = cells[13][[1, 0, 3, 2, 5, 4, 7, 6]]
-    write_inp(tmp_path / "inv.inp", nodes, cells)
-    with pytest.raises(FEInputError, match="left- and right-handed|inverted"):
+    with pytest.raises(FEInputError, match=r"left- and right-handed.*cell 13\b.*inverted"):
         fe_mesh.read_mesh_file(tmp_path / "inv.inp")

@@ -29,6 +29,7 @@ def test_plane_strain_neo_hookean_matches_closed_form(ri):
     assert outer == pytest.approx(math.sqrt(ri ** 2 + RO ** 2 - RI ** 2), rel=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ends", ["fixed", "free"])
 @pytest.mark.parametrize("coeffs", [[0.0354], SIX])
 def test_quadrature_converged_and_volume_kept(ends, coeffs):

@@ -1,7 +1,7 @@
 """The solver's Jacobian is one UFL form with three measures (isochoric part on 2x2x2 Gauss
 points, volumetric part on one point, follower pressure on the lumen). Check that dolfinx /
 FFCx assemble it, and a one-point form subtracted from it, exactly as the sum of the
-separately assembled parts (a session-4 note suspected mixed quadrature degrees in one form)."""
+separately assembled parts (mixed quadrature degrees in one form are assembled right)."""
 
 import numpy as np
 import pytest
@@ -11,6 +11,8 @@ import ufl  # noqa: E402
 from fe_models import compat, mesh as fe_mesh, material as fe_material  # noqa: E402
 from fe_models import solver as fe_solver  # noqa: E402
 from fe_models.mesh import LUMEN  # noqa: E402
+from multiscale.fe_settings import fe_settings  # noqa: E402
+from multiscale.scene import load_scene  # noqa: E402
 
 
 def dense(form):
@@ -24,13 +26,14 @@ def deformed_tube():
     """A coarse tube at a random deformed state (displacements ~ 0.02 mm) under 13.3 kPa."""
     femesh = fe_mesh.tube_mesh(1.0, 1.26, 2.32, 2, 8, 2)
     mat = fe_material.make_material([0.0357, 0.01], bulk_shear_ratio=1000.0)
-    pt = fe_solver.PressurizedTube(femesh, [mat], ends="fixed")
+    pt = fe_solver.PressurizedTube(femesh, [mat], "fixed", fe_settings(load_scene()).solver)
     rng = np.random.default_rng(3)
     pt.u.x.array[:] = 0.02 * rng.standard_normal(pt.u.x.array.shape)
     pt.pressure.value = 0.013332
     return pt, femesh
 
 
+@pytest.mark.slow
 def test_jacobian_equals_the_sum_of_its_parts(deformed_tube):
     pt, femesh = deformed_tube
     mesh, u = femesh.mesh, pt.u

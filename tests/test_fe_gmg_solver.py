@@ -1,6 +1,8 @@
 """linear = "gmg" (geometric multigrid on the structured tube): same answer as lagged_lu,
 bounded iteration counts, bad input."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -13,11 +15,18 @@ from petsc4py import PETSc  # noqa: E402
 
 from fe_models import history  # noqa: E402
 from fe_models.errors import ConvergenceError, FEInputError  # noqa: E402
+from multiscale.fe_settings import fe_settings  # noqa: E402
+from multiscale.scene import load_scene  # noqa: E402
 
 C10 = 0.0357
 L, RI, RO = 4.5, 1.26, 2.32
 P = 0.013332   # MPa
 _MESHES = {}
+SOLVER = fe_settings(load_scene()).solver       # the default scene's
+
+
+def solver(linear, **tuning):
+    return dataclasses.replace(SOLVER, linear=linear, **tuning)
 
 
 def femesh(shape, sector="full"):
@@ -29,8 +38,8 @@ def femesh(shape, sector="full"):
 
 def tube(linear, shape, ends="fixed", sector="full", ratio=1000.0, **options):
     mat = fe_material.make_material([C10], bulk_shear_ratio=ratio)
-    return fe_solver.PressurizedTube(femesh(shape, sector), [mat], ends=ends,
-                                     options=fe_solver.SolverOptions(linear=linear, **options))
+    return fe_solver.PressurizedTube(femesh(shape, sector), [mat], ends,
+                                     solver(linear, **options))
 
 
 def inner_radius(pt):
@@ -40,6 +49,7 @@ def inner_radius(pt):
                                  fm.geometry.outer_radius, fm.tol)[0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ends,sector,shape", [("fixed", "full", (2, 16, 6)),
                                                ("free", "full", (2, 16, 6)),
                                                ("free", "quarter", (2, 6, 5))])
@@ -57,6 +67,7 @@ def test_same_inner_radius_as_lagged_lu(ends, sector, shape):
     assert t["krylov_iterations"] > 0 and t["preconditioner_setups"] >= 1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("smoother", ["chebyshev", "multiplicative"])
 def test_iterations_bounded_on_two_meshes(smoother):
     """GMRES iterations to rtol 1e-6 for the pressurised Jacobian (kappa/mu = 1000) from a
@@ -103,9 +114,9 @@ def test_mesh_from_file_is_input_error(tmp_path):
     fm = fe_mesh.read_mesh_file(path)
     mat = fe_material.make_material([C10], bulk_shear_ratio=1000.0)
     with pytest.raises(FEInputError, match="structured tube"):
-        fe_solver.PressurizedTube(fm, [mat], options=fe_solver.SolverOptions(linear="gmg"))
+        fe_solver.PressurizedTube(fm, [mat], "fixed", solver("gmg"))
     # the other solvers take the same mesh
-    fe_solver.PressurizedTube(fm, [mat], options=fe_solver.SolverOptions(linear="lagged_lu"))
+    fe_solver.PressurizedTube(fm, [mat], "fixed", solver("lagged_lu"))
 
 
 def test_nodes_not_on_the_grid_are_input_error():
@@ -122,13 +133,13 @@ def test_nodes_not_on_the_grid_are_input_error():
         TubeMultigrid(x, cons, (2, 16, 6), geom, pt.femesh.tol)
 
 
-@pytest.mark.parametrize("over", [
-    {"linear": "gmg_x"}, {"linear": "gmg", "gmg_smoother": "jacobi"},
-    {"linear": "gmg", "gmg_coarse_dofs": 0}, {"linear": "gmg", "gmg_coarse_dofs": 2.5},
-    {"linear": "gmg", "gmg_coarse_dofs": True}])
-def test_bad_option_is_input_error(over):
-    with pytest.raises(FEInputError):
-        fe_solver.SolverOptions(**over).validate()
+@pytest.mark.parametrize("over, what", [
+    ({"linear": "gmg_x"}, "solver.linear"), ({"gmg_smoother": "jacobi"}, "gmg_smoother"),
+    ({"gmg_coarse_dofs": 0}, "gmg_coarse_dofs"), ({"gmg_coarse_dofs": 2.5}, "gmg_coarse_dofs"),
+    ({"gmg_coarse_dofs": True}, "gmg_coarse_dofs")])
+def test_bad_option_is_input_error(over, what):
+    with pytest.raises(FEInputError, match=what):
+        tube(**{"linear": "gmg", "shape": (2, 8, 3), **over})
 
 
 def test_petsc_options_do_not_leak():
@@ -139,14 +150,14 @@ def test_petsc_options_do_not_leak():
 
 def test_auto_picks_gmg_beyond_the_direct_limit_on_a_tube_only(tmp_path, monkeypatch):
     mat = fe_material.make_material([C10], bulk_shear_ratio=1000.0)
-    auto = fe_solver.SolverOptions(linear="auto")
-    assert fe_solver.PressurizedTube(femesh((2, 8, 3)), [mat], options=auto).linear == "lagged_lu"
+    auto = solver("auto")
+    assert fe_solver.PressurizedTube(femesh((2, 8, 3)), [mat], "fixed", auto).linear == "lagged_lu"
     monkeypatch.setattr(fe_solver, "AUTO_GMG_DOFS", 10)
     monkeypatch.setattr(fe_solver, "AUTO_DIRECT_DOFS", 10)
-    assert fe_solver.PressurizedTube(femesh((2, 8, 3)), [mat], options=auto).linear == "gmg"
+    assert fe_solver.PressurizedTube(femesh((2, 8, 3)), [mat], "fixed", auto).linear == "gmg"
     nodes, cells = fe_mesh.tube_arrays(L, RI, RO, 2, 8, 3)
     path = tmp_path / "tube.msh"
     meshio.Mesh(nodes, [("hexahedron", cells[:, fe_mesh.DOLFINX_TO_VTK_HEX])]).write(
         path, file_format="gmsh22")
     fm = fe_mesh.read_mesh_file(path)
-    assert fe_solver.PressurizedTube(fm, [mat], options=auto).linear == "gamg"
+    assert fe_solver.PressurizedTube(fm, [mat], "fixed", auto).linear == "gamg"

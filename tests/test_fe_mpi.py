@@ -16,8 +16,10 @@ from fe_models.history import read_history  # noqa: E402
 SCRIPT = """
 import json, sys
 from fe_models.run import run_pressurization
-scene = json.loads(sys.argv[1])
-res = run_pressurization(scene, sys.argv[2], progress=False)
+from multiscale.fe_settings import fe_settings
+from multiscale.scene import load_scene
+settings = fe_settings(load_scene(None, json.loads(sys.argv[1])))
+res = run_pressurization(settings, sys.argv[2], progress=False)
 from mpi4py import MPI
 if MPI.COMM_WORLD.rank == 0:
     print("RESULT " + json.dumps(res["fe"]))
@@ -34,9 +36,9 @@ def mpirun_command(n):
     return cmd + ["--oversubscribe", "-n", str(n)]
 
 
-def run_case(tmp_path, name, scene, ranks):
+def run_case(tmp_path, name, overrides, ranks):
     out = tmp_path / name
-    cmd = [sys.executable, "-c", SCRIPT, json.dumps(scene), str(out)]
+    cmd = [sys.executable, "-c", SCRIPT, json.dumps(overrides), str(out)]
     if ranks > 1:
         cmd = mpirun_command(ranks) + cmd
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
@@ -48,14 +50,14 @@ def run_case(tmp_path, name, scene, ranks):
 
 
 @pytest.mark.mpi
+@pytest.mark.slow
 @pytest.mark.parametrize("ends", ["fixed", "free"])
 def test_two_ranks_equal_one(tmp_path, ends):
-    scene = {"mesh": {"n_radial": 2, "n_circumferential": 16, "n_axial": 6},
-             "material": {"coefficients_mpa": [0.0357, 0.01]},
-             "loading": {"load_steps": 2, "ends": ends},
-             "output": {"items": ["fe_history", "fe_xdmf"]}}
-    serial, h1 = run_case(tmp_path, "serial", scene, 1)
-    parallel, h2 = run_case(tmp_path, "mpi", scene, 2)
+    overrides = ["mesh.n_radial=2", "mesh.n_circumferential=16", "mesh.n_axial=6",
+                 "material.coefficients_mpa=[0.0357, 0.01]", "loading.load_steps=2",
+                 f"loading.ends='{ends}'", "output.items=['fe_history', 'fe_xdmf']"]
+    serial, h1 = run_case(tmp_path, "serial", overrides, 1)
+    parallel, h2 = run_case(tmp_path, "mpi", overrides, 2)
     assert parallel["ranks"] == 2 and serial["ranks"] == 1
     for key in ("inner_radius_mm", "outer_radius_mm", "axial_stretch"):
         assert abs(parallel[key] / serial[key] - 1) <= 1e-8, key

@@ -8,32 +8,42 @@ import pytest
 pytest.importorskip("dolfinx")
 meshio = pytest.importorskip("meshio")
 
+from coupling.cylindrical import cylindrical_components  # noqa: E402
 from fe_models import ConvergenceError, FEInputError, tube_inflation_exact  # noqa: E402
 from fe_models import exact  # noqa: E402
 from fe_models import mesh as M  # noqa: E402
 from fe_models.history import read_history  # noqa: E402
 from fe_models.run import run_pressurization  # noqa: E402
+from multiscale.errors import SceneError  # noqa: E402
+from multiscale.fe_settings import fe_settings  # noqa: E402
+from multiscale.scene import load_scene  # noqa: E402
 
 C10 = 0.0357
 SIX = [0.01, 0.05, 0.3, 1.0, 3.0, 6.0]   # stiffening: W' = 7.5 C10 at the end
 
 
-def scene(nr=2, nt=16, nx=4, ends="fixed", coeffs=(C10,), **over):
-    s = {"geometry": {"length_mm": 4.5, "inner_radius_mm": 1.26, "outer_radius_mm": 2.32,
-                      "sector": "full"},
-         "mesh": {"n_radial": nr, "n_circumferential": nt, "n_axial": nx, "file": ""},
-         "material": {"coefficients_mpa": list(coeffs), "bulk_shear_ratio": 1000.0},
-         "loading": {"pressure_kpa": 13.332, "load_steps": 3, "ends": ends, "max_cutbacks": 4},
-         "solver": {"linear": "auto"},
-         "output": {"items": ["fe_history"]}}
-    for key, value in over.items():
-        section, name = key.split("__")
-        s[section][name] = value
-    return s
+def toml(value):
+    """A TOML literal of a JSON-like value (for --set style overrides)."""
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {toml(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml(v) for v in value) + "]"
+    return json.dumps(value)
+
+
+def settings(nr=2, nt=16, nx=4, ends="fixed", coeffs=(C10,), **over):
+    """FE settings of the default scene on a coarse tube; ``section__key=value`` overrides
+    go through the scene schema (its checks apply)."""
+    sets = {"mesh.n_radial": nr, "mesh.n_circumferential": nt, "mesh.n_axial": nx,
+            "material.coefficients_mpa": list(coeffs), "loading.load_steps": 3,
+            "loading.ends": ends, "loading.max_cutbacks": 4,
+            "output.items": ["fe_history"]}
+    sets.update({k.replace("__", "."): v for k, v in over.items()})
+    return fe_settings(load_scene(None, [f"{k}={toml(v)}" for k, v in sets.items()]))
 
 
 def run(tmp_path, name="out", **kw):
-    return run_pressurization(scene(**kw), tmp_path / name, progress=False)
+    return run_pressurization(settings(**kw), tmp_path / name, progress=False)
 
 
 @pytest.mark.parametrize("ends", ["fixed", "free"])
@@ -50,7 +60,8 @@ def test_coarse_tube_close_to_exact(tmp_path, ends, coeffs):
     assert res["material"]["D1"] == pytest.approx(2 / (1000 * 2 * coeffs[0]))
 
 
-@pytest.mark.parametrize("linear", ["mumps", "gamg", "hypre"])
+@pytest.mark.slow
+@pytest.mark.parametrize("linear", ["mumps", "gamg"])
 def test_linear_solvers_agree(tmp_path, linear):
     ref = run(tmp_path, "ref", ends="free")["fe"]        # auto = lagged LU + GMRES
     assert ref["linear_solver"] == "lagged_lu"
@@ -77,8 +88,10 @@ def test_quarter_sector_equals_full_tube(tmp_path):
 
 
 def test_free_ends_without_mid_cross_section(tmp_path):
-    # odd n_axial: no nodes on x = L/2, rigid axial motion is removed at one node
-    odd = run(tmp_path, "odd", nx=3, ends="free")["fe"]
+    # odd n_axial (the scene asks for an even one): no nodes on x = L/2, rigid axial motion
+    # is removed at one node
+    odd = run_pressurization(settings(ends="free").replace(mesh={"n_axial": 3}),
+                             tmp_path / "odd", progress=False)["fe"]
     even = run(tmp_path, "even", nx=4, ends="free")["fe"]
     assert odd["inner_radius_mm"] == pytest.approx(even["inner_radius_mm"], rel=2e-3)
 
@@ -94,8 +107,7 @@ def test_no_locking_in_the_incompressible_limit(tmp_path):
 
 
 def test_history_layout_and_stress(tmp_path):
-    s = scene(nr=4, nt=32, nx=2, ends="fixed")
-    s["output"]["items"] = ["fe_history", "fe_xdmf"]
+    s = settings(nr=4, nt=32, nx=2, ends="fixed", output__items=["fe_history", "fe_xdmf"])
     out = tmp_path / "h"
     res = run_pressurization(s, out, progress=False)
     h = read_history(out / "fe_history.h5")
@@ -123,7 +135,8 @@ def test_history_layout_and_stress(tmp_path):
                                atol=1e-12)
     # cylindrical components against the exact through-wall stresses (coarse mesh; the
     # error is mostly the 32-gon's faceting: 4 % with 16 cells around, 0.1 % with 64)
-    cyl = h["cells/stress_cylindrical"]
+    assert "cells/stress_cylindrical" not in h       # derived by the reader
+    cyl = cylindrical_components(h["cells/centre_deformed"], h["cells/stress"])
     rc = np.hypot(h["cells/centre_deformed"][:, 1], h["cells/centre_deformed"][:, 2])
     ri, ro, _ = tube_inflation_exact([C10], 1.26, 2.32, 0.013332, "fixed")
     ex = exact.through_wall_stress([C10], 1.26, 2.32, 0.013332, "fixed", np.clip(rc, ri, ro))
@@ -134,7 +147,7 @@ def test_history_layout_and_stress(tmp_path):
     assert a["units"] == "mm, N, MPa" and a["ends"] == "fixed" and a["sector"] == "full"
     assert a["pressure_mpa"] == pytest.approx(0.013332)
     assert json.loads(a["material"])["C_i0"] == [C10]
-    assert json.loads(a["scene"])["mesh"]["n_axial"] == 2
+    assert json.loads(a["scene"])["mesh"]["n_axial"] == 2      # the run's FE settings
     assert (out / "fe.xdmf").is_file() and (out / "fe.h5").is_file()
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
 
@@ -152,11 +165,9 @@ def test_mesh_file_scene(tmp_path):
 
 def test_two_layers(tmp_path):
     one = run(tmp_path, "one")["fe"]["inner_radius_mm"]
-    s = scene()
-    s["material"]["layers"] = [
+    res = run(tmp_path, "two", material__layers=[
         {"name": "media", "outer_radius_mm": 1.8, "coefficients_mpa": [C10]},
-        {"name": "adventitia", "coefficients_mpa": [4 * C10]}]
-    res = run_pressurization(s, tmp_path / "two", progress=False)
+        {"name": "adventitia", "coefficients_mpa": [4 * C10]}])
     assert res["fe"]["inner_radius_mm"] < one
     assert [m["name"] for m in res["material"]["layers"]] == ["media", "adventitia"]
 
@@ -177,24 +188,50 @@ def test_unreachable_pressure_raises_convergence_error(tmp_path):
     (dict(geometry__length_mm=-1.0), "length_mm"),
     (dict(mesh__n_radial=0), "n_radial"),
     (dict(mesh__n_axial=2.5), "n_axial"),
-    (dict(coeffs=[C10] * 7), "N = 1..6"),
-    (dict(coeffs=[]), "calibration"),
-    (dict(coeffs=[], material__calibration="no_such_file"), "calibration"),
+    (dict(coeffs=[C10] * 7), "coefficients_mpa"),
     (dict(material__bulk_shear_ratio=0.0), "bulk_shear_ratio"),
     (dict(loading__pressure_kpa=-1.0), "pressure_kpa"),
     (dict(loading__load_steps=0), "load_steps"),
     (dict(loading__ends="open"), "ends"),
     (dict(solver__linear="cholesky"), "linear"),
-    (dict(mesh__file="/nonexistent/tube.msh"), "does not exist"),
 ])
-def test_bad_input_is_one_line_error(tmp_path, over, what):
+def test_bad_scene_value_is_a_scene_error(over, what):
+    """Ranges and choices are the scene schema's: the FE settings are never built."""
+    with pytest.raises(SceneError) as info:
+        settings(**over)
+    assert what in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("linear", ["hypre", "al_gamg"])
+def test_removed_linear_solver_is_refused_naming_the_kept_ones(tmp_path, linear):
+    with pytest.raises((SceneError, FEInputError), match="lagged_lu"):
+        run(tmp_path, "removed", solver__linear=linear)
+
+
+_LAYERS = [{"name": "media", "outer_radius_mm": 1.8, "coefficients_mpa": [C10]},
+           {"name": "adventitia", "coefficients_mpa": [4 * C10]}]
+
+
+@pytest.mark.parametrize("over, what", [
+    (dict(coeffs=[], material__calibration=""), "give coefficients_mpa or a calibration"),
+    (dict(coeffs=[], material__calibration="no_such_file"), "material.calibration"),
+    (dict(coeffs=[], material__calibration="{tmp}/broken.json"), "is not a calibration file"),
+    (dict(mesh__file="/nonexistent/tube.msh"), "does not exist"),
+    (dict(material__layers=[dict(_LAYERS[0], outer_radius_mm=2.0), dict(_LAYERS[0]),
+                            _LAYERS[1]]), "must increase"),
+    (dict(material__layers=[{"coefficients_mpa": [C10]}, _LAYERS[1]]),
+     "material.layers[0].outer_radius_mm"),
+])
+def test_bad_fe_input_is_one_line_error(tmp_path, over, what):
+    """What only the FE model can check: FEInputError before anything is written."""
     out = tmp_path / "bad"
     out.mkdir()
     (out / "fe_history.h5").write_text("earlier")
-    if over.get("coeffs") == [] and "material__calibration" not in over:
-        over = dict(over, material__calibration="")
+    (tmp_path / "broken.json").write_text('{"coefficients": [0.03]}')
+    over = {k: v.format(tmp=tmp_path) if isinstance(v, str) else v for k, v in over.items()}
+    s = settings(**over)
     with pytest.raises(FEInputError) as info:
-        run(tmp_path, "bad", **over)
+        run_pressurization(s, out, progress=False)
     assert what in str(info.value) and "\n" not in str(info.value)
     assert (out / "fe_history.h5").read_text() == "earlier"
 

@@ -20,6 +20,7 @@ import argparse
 import json
 import os
 import pathlib
+import resource
 import shutil
 import subprocess
 import sys
@@ -29,10 +30,26 @@ import time
 import numpy as np
 
 from multiscale.atomic import save_figure, write_json_and_markdown
+from multiscale.fe_settings import fe_settings
+from multiscale.scene import load_scene
 
 SIZES = [(3, 24, 14), (4, 32, 18), (6, 48, 27), (8, 64, 36), (10, 80, 45), (13, 104, 58)]
 QUICK_SIZES = [(2, 16, 9), (3, 24, 14), (4, 32, 18)]
 DEFAULT = (8, 64, 36)
+
+
+def case_settings(size, ends="fixed", linear="auto", load_steps=5, pressure_kpa=None,
+                  petsc=None):
+    """FE settings of one case: the default scene on an nr x nt x nx tube (any n_axial,
+    also odd ones), history only; ``petsc``: benchmark-only PETSc options of the solver."""
+    nr, nt, nx = size
+    settings = fe_settings(load_scene(None, ["output.items=['fe_history']"]))
+    loading = {"ends": ends, "load_steps": load_steps}
+    if pressure_kpa is not None:
+        loading["pressure_kpa"] = float(pressure_kpa)
+    return settings.replace(mesh={"n_radial": nr, "n_circumferential": nt, "n_axial": nx},
+                            loading=loading,
+                            solver={"linear": linear, "petsc_options": dict(petsc or {})})
 
 
 def case_main(argv):
@@ -46,24 +63,19 @@ def case_main(argv):
     ap.add_argument("--pressure-kpa", type=float, default=None)
     ap.add_argument("--petsc", default="{}", help="JSON {option: value} set under the KSP's prefix")
     a = ap.parse_args(argv)
+    # MPI and dolfinx are imported in the case's process only: the parent starts mpirun
     from mpi4py import MPI
 
-    from fe_models.run import run_pressurization
+    from fe_models import run_pressurization
 
     comm = MPI.COMM_WORLD
-    nr, nt, nx = a.case
-    scene = {"mesh": {"n_radial": nr, "n_circumferential": nt, "n_axial": nx},
-             "loading": {"ends": a.ends, "load_steps": a.load_steps},
-             "solver": {"linear": a.linear}, "output": {"items": ["fe_history"]}}
-    if a.pressure_kpa is not None:
-        scene["loading"]["pressure_kpa"] = a.pressure_kpa
-    applied = _patch_petsc_options(json.loads(a.petsc))
+    petsc = json.loads(a.petsc)
+    settings = case_settings(a.case, a.ends, a.linear, a.load_steps, a.pressure_kpa, petsc)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = comm.bcast(tmp, root=0)
         cpu0, t0 = time.process_time(), time.perf_counter()
-        res = run_pressurization(scene, pathlib.Path(tmp) / "out", comm=comm, progress=False)
+        res = run_pressurization(settings, pathlib.Path(tmp) / "out", comm=comm, progress=False)
         wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
-    import resource
     cpus = comm.gather(cpu, root=0)
     rss = comm.gather(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20, root=0)
     if comm.rank == 0:
@@ -71,52 +83,8 @@ def case_main(argv):
         fe["case_wall_s"] = wall
         fe["cpu_s_per_rank"] = cpus
         fe["peak_rss_gib_per_rank"] = rss
-        fe["petsc_options"] = applied
+        fe["petsc_options"] = {"requested": petsc}
         pathlib.Path(a.json).write_text(json.dumps(fe))
-
-
-def _patch_petsc_options(extra):
-    """Benchmark-only tuning: after PressurizedTube sets up its KSP, put ``extra``
-    ({option: value}, without the leading '-') under the KSP's options prefix and re-read
-    them; MUMPS options (mat_mumps_icntl_7, ...) are read when the factor is created.
-    Returns a record that is filled with the values MUMPS reports after the first solve.
-    The solver module itself is not changed."""
-    applied = {"requested": dict(extra), "mumps_icntl_seen": {}}
-    from petsc4py import PETSc
-
-    from fe_models import solver
-
-    orig_setup, orig_solve = solver.PressurizedTube._setup_ksp, solver.PressurizedTube._linear_solve
-
-    def setup(self):
-        orig_setup(self)
-        if not extra:
-            return
-        prefix = self.ksp.getOptionsPrefix()
-        if not prefix:
-            prefix = f"bench_{id(self)}_"
-            self.ksp.setOptionsPrefix(prefix)
-        opts = PETSc.Options()
-        for k, v in extra.items():
-            opts[prefix + k] = v
-        self.ksp.setFromOptions()
-        applied["prefix"] = prefix
-
-    def linear_solve(self, rtol):
-        out = orig_solve(self, rtol)
-        if not applied["mumps_icntl_seen"]:
-            try:
-                F = self.ksp.getPC().getFactorMatrix()
-                applied["mumps_icntl_seen"] = {str(i): F.getMumpsIcntl(i) for i in (7, 14, 35)}
-                # INFOG(7): ordering used (0 AMD, 2 AMF, 3 SCOTCH, 4 PORD, 5 METIS, 6 QAMD)
-                applied["mumps_infog7_ordering_used"] = F.getMumpsInfog(7)
-            except Exception as exc:   # not a MUMPS factorisation
-                applied["mumps_icntl_seen"] = {"n/a": type(exc).__name__}
-        return out
-
-    solver.PressurizedTube._setup_ksp = setup
-    solver.PressurizedTube._linear_solve = linear_solve
-    return applied
 
 
 def mpirun(n):
@@ -164,8 +132,6 @@ def run_case(size, ranks, ends="fixed", linear="auto", load_steps=5, pressure_kp
         "dofs": fe["dofs"], "cells": fe["cells"], "linear_solver": fe["linear_solver"],
         "newton_iterations": fe["newton_iterations"], "cutbacks": fe["cutbacks"],
         "krylov_iterations": t["krylov_iterations"],
-        # al_gamg: iterations of the inner mixed solves (one AMG V-cycle each)
-        "inner_krylov_iterations": t.get("inner_krylov_iterations", 0),
         "factorizations": t["preconditioner_setups"],
         "s_per_newton_iteration": fe["solve_s"] / max(fe["newton_iterations"], 1),
         "residual_s_per_iteration": t["residual_s"] / n,

@@ -31,7 +31,7 @@ ladder (and, beside it, over the upper half of the ladder, where fixed overheads
 least).
 
 ``--fe-solvers`` adds a solver study: each listed variant (see FE_VARIANTS: the solver's
-four linear solvers and benchmark-only PETSc tunings of them) on the FE ladder, measured
+linear solvers and benchmark-only PETSc tunings of them) on the FE ladder, measured
 on the first load step of the ramp only (pressure 13.332/5 kPa, one step: the full
 pressurisation with the AMG solvers would take hours at 2.6e5 dofs); the per-iteration
 cost then includes one setup per ~5 iterations, more than the full ramp's 2 per ~25.
@@ -69,8 +69,6 @@ FE_VARIANTS = {
     "lagged_lu": ("lagged_lu", {}),
     "mumps": ("mumps", {}),
     "gamg": ("gamg", {}),
-    "hypre": ("hypre", {}),
-    "al_gamg": ("al_gamg", {}),
     "gmg": ("gmg", {}),
     "lagged_lu_metis": ("lagged_lu", {"mat_mumps_icntl_7": 5}),
     "lagged_lu_pord": ("lagged_lu", {"mat_mumps_icntl_7": 4}),
@@ -276,7 +274,6 @@ def fe_sizes(quick, max_dofs):
 
 def fe_row(r, load):
     keep = ("mesh", "dofs", "linear_solver", "newton_iterations", "cutbacks", "krylov_iterations",
-            "inner_krylov_iterations",
             "factorizations", "assembly_s_per_iteration", "solve_reusing_s_per_iteration",
             "krylov_its_per_reusing_solve", "factorization_s", "pressurisation_solve_s",
             "process_wall_s", "run_wall_s", "cpu_s_per_rank", "peak_rss_gib_per_rank",
@@ -312,7 +309,7 @@ def bench_fe(sizes, linear="auto", petsc=None, first_step=False, timeout=None, l
         rows.append(fe_row(r, load))
         x = rows[-1]
         log(f"  {name:13s} dofs={x['dofs']:7d} {x['time_s']:8.4f} s/it ({x['newton_iterations']} its, "
-            f"{x['krylov_iterations']} krylov, {x.get('inner_krylov_iterations') or 0} inner, "
+            f"{x['krylov_iterations']} krylov, "
             f"{x['factorizations']} setups, asm "
             f"{x['assembly_s_per_iteration']:.3f})  load {load[0]:.2f}")
     return rows, failures

@@ -27,8 +27,14 @@ import tempfile
 import time
 
 import numpy as np
+from mpi4py import MPI
 
+from fe_models import run_pressurization, tube_inflation_exact
+from fe_models.history import read_history
+from fe_models.material import load_calibration
 from multiscale.atomic import save_figure, write_json_and_markdown
+from multiscale.fe_settings import fe_settings
+from multiscale.scene import load_scene
 
 SIX_TERM = [0.01, 0.05, 0.3, 1.0, 3.0, 6.0]   # stiffening: W' grows to ~7.5 C10
 MESHES = [(2, 16, 9), (4, 32, 18), (8, 64, 36)]
@@ -38,30 +44,28 @@ PRESSURE_KPA = 13.332
 RI, RO, L = 1.26, 2.32, 4.5
 
 
-def base_scene(mesh, ends, ratio=1000.0, coefficients=None):
+def case_settings(mesh, ends, ratio=1000.0, coefficients=None):
+    """FE settings of one case: the default scene's tube (any n_axial, also odd ones) with
+    the paper calibration or the given C_i0 (MPa), history only."""
     nr, nt, nx = mesh
+    settings = fe_settings(load_scene(None, ["output.items=['fe_history']"]))
     material = {"bulk_shear_ratio": ratio}
     if coefficients is None:
-        material.update(calibration="media_paper", coefficients_mpa=[])
+        material.update(calibration="media_paper", coefficients_mpa=())
     else:
-        material.update(coefficients_mpa=list(coefficients))
-    return {"geometry": {"length_mm": L, "inner_radius_mm": RI, "outer_radius_mm": RO,
-                         "sector": "full"},
-            "mesh": {"n_radial": nr, "n_circumferential": nt, "n_axial": nx, "file": ""},
-            "material": material,
-            "loading": {"pressure_kpa": PRESSURE_KPA, "load_steps": 5, "ends": ends,
-                        "max_cutbacks": 6},
-            "solver": {"linear": "auto"},
-            "output": {"items": ["fe_history"]}}
+        material.update(coefficients_mpa=tuple(coefficients))
+    return settings.replace(
+        geometry={"length_mm": L, "inner_radius_mm": RI, "outer_radius_mm": RO, "sector": "full"},
+        mesh={"n_radial": nr, "n_circumferential": nt, "n_axial": nx, "file": ""},
+        material=material,
+        loading={"pressure_kpa": PRESSURE_KPA, "load_steps": 5, "ends": ends, "max_cutbacks": 6},
+        solver={"linear": "auto"})
 
 
-def run_case(scene, comm, workdir, solver_overrides=None):
-    from fe_models.history import read_history
-    from fe_models.run import run_pressurization
-
+def run_case(settings, comm, workdir, solver_overrides=None):
     out = pathlib.Path(workdir) / f"case{time.perf_counter_ns()}"
     out = pathlib.Path(comm.bcast(str(out), root=0))
-    res = run_pressurization(scene, out, comm=comm, progress=False,
+    res = run_pressurization(settings, out, comm=comm, progress=False,
                              solver_overrides=solver_overrides)
     mid = None
     if comm.rank == 0:
@@ -88,11 +92,6 @@ def pct(a, b):
 
 
 def main(argv=None):
-    from mpi4py import MPI
-
-    from fe_models import tube_inflation_exact
-    from fe_models.material import load_calibration
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="results", help="directory for the tables (results)")
     ap.add_argument("--quick", action="store_true", help="coarser meshes (smoke test)")
@@ -118,7 +117,7 @@ def main(argv=None):
             for ends in ("fixed", "free"):
                 ri, ro, lz = tube_inflation_exact(c, RI, RO, P, ends)
                 for mesh in meshes:
-                    r = run_case(base_scene(mesh, ends, 1000.0, coeffs), comm, tmp)
+                    r = run_case(case_settings(mesh, ends, 1000.0, coeffs), comm, tmp)
                     row = dict(material=name, ends=ends, mesh="x".join(map(str, mesh)),
                                exact_inner=ri, exact_outer=ro, exact_axial_stretch=lz, **r)
                     row["err_inner_pct"] = pct(r["inner"], ri)
@@ -142,7 +141,7 @@ def main(argv=None):
                              and r["coefficients"] == paper_c
                              and r["mesh"] == "x".join(map(str, default_mesh))]
                     r = dict(reuse[0]) if reuse else run_case(
-                        base_scene(default_mesh, ends, ratio), comm, tmp, over)
+                        case_settings(default_mesh, ends, ratio), comm, tmp, over)
                     row = {"ends": ends, "bulk_shear_ratio": ratio, "integration": label,
                            "mesh": "x".join(map(str, default_mesh)), "inner": r["inner"],
                            "outer": r["outer"], "exact_inner": ri, "exact_outer": ro,
