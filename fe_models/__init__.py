@@ -5,6 +5,8 @@ The semi-analytic tube solution, the settings and the calibration need no dolfin
 names that do are imported on first use.
 """
 
+import importlib
+
 from .errors import ConvergenceError, FEInputError
 from .exact import pressure_radius_curve, through_wall_stress, tube_inflation_exact
 from .settings import (LINEAR_SOLVERS, FESettings, GeometrySettings, LayerSettings,
@@ -25,6 +27,5 @@ __all__ = ["ConvergenceError", "FEInputError", "tube_inflation_exact",
 
 def __getattr__(name):
     if name in _LAZY:
-        import importlib
         return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -148,7 +148,8 @@ def uniaxial_basis(stretch, n_terms):
 
 
 # ---------------------------------------------------------------------------------------
-# UFL forms
+# UFL forms (ufl imported here only: the NumPy part above serves the calibration without
+# dolfinx)
 
 def kinematics(u):
     import ufl

@@ -17,8 +17,12 @@ from __future__ import annotations
 import dataclasses
 import pathlib
 
+import dolfinx.mesh
+import meshio
 import numpy as np
+from mpi4py import MPI
 
+from . import compat
 from .errors import FEInputError
 
 # Facet tag values.
@@ -158,7 +162,6 @@ def read_mesh_arrays(path):
     if not path.is_file():
         raise FEInputError(f"mesh.file {str(path)!r} does not exist")
     try:
-        import meshio
         m = meshio.read(str(path))
     except (Exception, SystemExit) as exc:  # meshio raises many types, even SystemExit
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
@@ -218,9 +221,6 @@ def _tube_geometry_from_nodes(nodes):
 
 def _facet_tags(mesh, geom, tol):
     """Tag the exterior facets: lumen, outer surface, both ends, the two cut planes."""
-    import dolfinx.mesh
-    from . import compat
-
     tdim = mesh.topology.dim
     compat.exterior_facets(mesh)   # creates the facet-cell connectivity
     markers = [
@@ -241,8 +241,6 @@ def _facet_tags(mesh, geom, tol):
 
 
 def _distribute(comm, nodes, cells, geom, tol, source):
-    from . import compat
-
     if comm.rank == 0:
         mesh = compat.create_mesh(comm, cells, nodes)
     else:
@@ -256,10 +254,7 @@ def _distribute(comm, nodes, cells, geom, tol, source):
 
 
 def _default_comm(comm):
-    if comm is None:
-        from mpi4py import MPI
-        comm = MPI.COMM_WORLD
-    return comm
+    return MPI.COMM_WORLD if comm is None else comm
 
 
 def tube_mesh(length, inner_radius, outer_radius, n_radial, n_circumferential, n_axial,
