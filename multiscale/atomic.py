@@ -1,6 +1,9 @@
 """Atomic file writes: a temporary name in the same folder, then `os.replace`.
 
-An interrupted run never leaves a half-written file under a final name.
+An interrupted run never leaves a half-written file under a final name. This is the
+project's one atomic-write helper: `atomic_path` wraps any library writer
+(``with atomic_path(p) as tmp: ab_models.save_tissue(tmp, tissue)``), the other functions
+are the common cases.
 """
 from __future__ import annotations
 
@@ -10,13 +13,21 @@ import os
 import tempfile
 from pathlib import Path
 
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after choosing the non-interactive backend)
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike):
-    """Yield a temporary path next to `path`; on success rename it onto `path`."""
+    """Yield a temporary path next to `path`, with the same suffix (writers that pick their
+    format by the suffix, as VTK and meshio do, see the right one); when the block ends
+    without an exception, the temporary file replaces `path` (made with the ordinary
+    permissions of a new file). On an exception it is removed and `path` is untouched."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
     os.close(fd)
     try:
         yield Path(tmp)
@@ -34,13 +45,20 @@ def _umask() -> int:
     return mask
 
 
-def write_text(path: str | os.PathLike, text: str) -> None:
+def write_text(path: str | os.PathLike, text: str, fsync: bool = False) -> None:
+    """Write `text` to `path` atomically; with `fsync` the data reach the disk before the
+    rename (for files a later run resumes from)."""
     with atomic_path(path) as tmp:
-        tmp.write_text(text)
+        with open(tmp, "w") as fh:
+            fh.write(text)
+            if fsync:
+                fh.flush()
+                os.fsync(fh.fileno())
 
 
-def write_json(path: str | os.PathLike, data) -> None:
-    write_text(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+def write_json(path: str | os.PathLike, data, fsync: bool = False) -> None:
+    """Write `data` as indented JSON (a trailing newline) to `path` atomically."""
+    write_text(path, json.dumps(data, indent=2, sort_keys=False) + "\n", fsync=fsync)
 
 
 def write_json_and_markdown(folder: str | os.PathLike, stem: str, data, markdown: str) -> None:
@@ -53,7 +71,6 @@ def write_json_and_markdown(folder: str | os.PathLike, stem: str, data, markdown
 
 def save_figure(fig, path: str | os.PathLike, dpi: int = 110) -> None:
     """Save a matplotlib figure as PNG atomically, then close it."""
-    import matplotlib.pyplot as plt
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=dpi, format="png")
     plt.close(fig)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import io
 
+import matplotlib.pyplot as plt
 import numpy as np
 
 from .atomic import save_figure, write_text
@@ -61,10 +62,6 @@ def write_heatmaps(path, grid: BinGrid, fe_mean, ab_mean, title: str) -> None:
 
     FE and AB of one component share a colour scale so that the two can be compared by eye.
     """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     fig, axes = plt.subplots(3, 2, figsize=(10, 9), constrained_layout=True)
     extent = [grid.x_edges[0], grid.x_edges[-1], grid.r_edges[0], grid.r_edges[-1]]  # nominal edges
     for c, name in enumerate(COMPONENTS):
