@@ -3,14 +3,15 @@
 `SCHEMA` is the single source of truth for every scene key: its default, type, unit,
 allowed range and meaning. A scene file sets some of these keys; `load_scene` fills the rest
 from the defaults, rejects unknown keys, wrong types and out-of-range values with a
-`SceneError` naming the key, and applies `--set section.key=value` overrides.
-The README's key table is generated from `SCHEMA` (`python -m multiscale.scene --markdown`).
+`SceneError` naming the key, and applies `--set section.key=value` overrides. A name that
+earlier versions accepted (`RENAMED_VALUES`) is rejected with the name that replaces it.
+docs/scene-keys.md is generated from `SCHEMA` (`multiscale keys > docs/scene-keys.md`, or
+`python scripts/update_scene_keys.py`).
 """
 from __future__ import annotations
 
 import copy
 import math
-import sys
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -192,6 +193,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
 }
 
 
+#: values earlier versions accepted as aliases, per key: old value -> the value that replaces it
+RENAMED_VALUES: dict[str, dict[str, str]] = {
+    "agents.rest_length": {"tissue": "initial"},
+}
+
+
 def defaults() -> dict:
     """The scene with every key at its default, as a nested dict."""
     out: dict = {}
@@ -203,6 +210,10 @@ def defaults() -> dict:
 
 
 def _coerce(where: str, key: Key, value):
+    renamed = RENAMED_VALUES.get(where, {})
+    if isinstance(value, str) and value in renamed:
+        raise SceneError(f"scene key {where} = {value!r} is no longer accepted: use {renamed[value]!r} "
+                         "(the same setting under its one name)")
     kind = key.kind
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
@@ -335,6 +346,20 @@ def markdown_table() -> str:
     return "\n".join(rows)
 
 
-if __name__ == "__main__":  # pragma: no cover
-    if "--markdown" in sys.argv:
-        print(markdown_table())
+def scene_keys_document() -> str:
+    """docs/scene-keys.md: every scene key, generated from `SCHEMA`."""
+    renamed = "\n".join(f"* `{key}`: {old!r} is now {new!r}" for key, names in RENAMED_VALUES.items()
+                         for old, new in names.items())
+    return "\n".join([
+        "# Scene keys", "",
+        "Every key a scene file (TOML) or `--set section.key=value` can set, with its unit, "
+        "default and allowed values. A scene sets only the keys it changes; the rest take "
+        "these defaults. Unknown keys, wrong types and values out of range stop the run "
+        "with an error naming the key.", "",
+        "This file is generated from `multiscale/scene.py` (`SCHEMA`): after changing a key "
+        "there, run `python scripts/update_scene_keys.py` (or `multiscale keys > "
+        "docs/scene-keys.md`); a test checks that the two agree.", "",
+        markdown_table(), "",
+        "## Names no longer accepted", "",
+        "A scene that uses one of these gets an error naming its replacement:", "",
+        renamed, ""])

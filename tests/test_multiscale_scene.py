@@ -1,9 +1,12 @@
 """Scene loading: defaults, overrides, and one-line errors for bad keys, types and ranges."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from multiscale.bond_parameters import bond_coefficients
 from multiscale.errors import SceneError
-from multiscale.scene import SCHEMA, builtin_scenes, defaults, load_scene, markdown_table
+from multiscale.scene import SCHEMA, builtin_scenes, defaults, load_scene, markdown_table, scene_keys_document
 
 
 def write(tmp_path, text):
@@ -73,10 +76,15 @@ def test_key_table_lists_every_key():
     assert defaults()["analysis"]["bin_mm"] == 0.32
 
 
-def test_readme_key_table_is_current():
-    from pathlib import Path
-    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
-    assert markdown_table() in readme, "README scene-key table is stale: paste `multiscale keys`"
+def test_docs_scene_keys_is_current():
+    committed = (Path(__file__).resolve().parent.parent / "docs" / "scene-keys.md").read_text()
+    assert committed == scene_keys_document(), \
+        "docs/scene-keys.md is stale: run python scripts/update_scene_keys.py"
+
+
+def test_an_old_value_name_names_its_replacement():
+    with pytest.raises(SceneError, match="agents.rest_length = 'tissue' is no longer accepted: use 'initial'"):
+        load_scene(None, ["agents.rest_length=tissue"])
 
 
 def test_material_layers_are_tables_with_known_keys(tmp_path):
@@ -93,8 +101,6 @@ def test_material_layers_are_tables_with_known_keys(tmp_path):
 def test_bond_calibration_must_match_compression_mode():
     """The shipped bond calibrations record their bond_compression; a scene that uses the
     other mode gets a SceneError naming both, not silently mismatched coefficients."""
-    from multiscale.errors import SceneError
-    from multiscale.pipeline import bond_coefficients
     odd = load_scene("default")
     assert odd["agents"]["bond_compression"] == "odd"
     assert bond_coefficients(odd).shape == (6,)
