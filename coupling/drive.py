@@ -3,10 +3,12 @@
 For each FE load step s = 1..S−1 the agents move by their interpolated displacement
 increment ΔU_s = W·(U_s − U_{s−1}) while they interact (``ab_models.follow_trajectory``, the
 operator-split form of ISR3D's trajectory force). After the last step the lumen agents
-(reference radius within ``lumen_depth`` of the inner radius) are put exactly at their
-FE-interpolated final positions and fixed on all axes; with ``ends="fixed"`` the agents within
-one agent diameter of either end plane are put at their interpolated x and fixed axially;
-then the rest are equilibrated (``ab_models.equilibrate``).
+(those the caller's ``near_lumen`` callback marks within ``lumen_depth`` of the lumen, in the
+reference configuration) are put exactly at their FE-interpolated final positions and fixed
+on all axes; with ``ends="fixed"`` the agents within one agent diameter of either end plane
+of the FE mesh are put at their interpolated x and fixed axially; then the rest are
+equilibrated (``ab_models.equilibrate``). The wall's shape enters only through
+``near_lumen``, so any vessel geometry drives the same way.
 
 A tissue with mirror images (``tissue.images``, ``ab_models.symmetry``) is driven through its
 real agents only: the operator has one row per real agent, and the images' increments and
@@ -18,9 +20,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
+from typing import Callable
 
+import ab_models
 import numpy as np
 import scipy.sparse as sp
+from tqdm import tqdm
 
 from .errors import CouplingError
 from .fe_history import FEHistory
@@ -102,7 +107,7 @@ class _Applier:
         return apply_operator(self._W, values)
 
 
-def _check_inputs(tissue, history, W: _Applier, ends, inner_radius, length, lumen_depth):
+def _check_inputs(tissue, history, W: _Applier, ends, near_lumen, lumen_depth):
     if ends not in ENDS:
         raise CouplingError(f"ends must be one of {ENDS}, got {ends!r}")
     if not isinstance(history, FEHistory):
@@ -112,16 +117,11 @@ def _check_inputs(tissue, history, W: _Applier, ends, inner_radius, length, lume
     if W.shape != (M, N):
         raise CouplingError(f"operator has shape {W.shape}, expected ({M} agents, {N} FE nodes): build it on "
                             "tissue.reference with the FE history's mesh")
-    if not (np.isfinite(inner_radius) and inner_radius >= 0):
-        raise CouplingError(f"inner_radius must be a non-negative radius in mm, got {inner_radius}")
-    if not (np.isfinite(length) and length > 0):
-        raise CouplingError(f"length must be a positive length in mm, got {length}")
+    if not callable(near_lumen):
+        raise CouplingError(f"near_lumen must be a function (points (M,3) mm, depth mm) -> (M,) bool, got "
+                            f"{type(near_lumen).__name__}")
     if lumen_depth is not None and not (np.isfinite(lumen_depth) and lumen_depth > 0):
         raise CouplingError(f"lumen_depth must be a positive depth in mm (or None for one agent diameter), got {lumen_depth}")
-    x_extent = np.ptp(history.nodes[:, 0])
-    if abs(x_extent - length) > 1e-6 * max(length, 1.0):
-        raise CouplingError(f"length {length} mm differs from the FE mesh's axial extent {x_extent:.6g} mm; "
-                            "pass the geometry of the FE history")
     # The operator's rows must be the agents in tissue order: W·X_nodes reproduces tissue.reference
     # (exactly for points inside a cell, within the snap distance for snapped points).
     ref_from_w = W.real(history.nodes)
@@ -131,40 +131,14 @@ def _check_inputs(tissue, history, W: _Applier, ends, inner_radius, length, lume
                             "build the operator on tissue.reference (the tissue's own agent order), not on the seeded points")
 
 
-def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str, inner_radius: float, length: float,
-                 lumen_depth: float | None = None, substeps: int = 4, relax_iterations: int = 50,
-                 tol: float = 1e-3, max_iterations: int = 20000, progress: bool = True,
-                 method: str = "fire", mirror_ends: bool = False) -> DriveReport:
-    """Drive ``tissue`` (ab_models.Tissue, changed in place) along the FE history (paper §2.3).
-
-    operator: W (M real agents × N FE nodes) built on ``tissue.reference[:tissue.n_real]``
-    (images excluded; a csr_matrix from
-    :func:`coupling.interpolation_operator` or a :class:`TrilinearInterpolation`).
-    ends: "free" or "fixed" (agents within one diameter of the end planes x = x_min and
-    x_min + length fixed axially at their interpolated x). inner_radius, length, lumen_depth
-    in mm (lumen_depth None: one agent diameter, 2·max radius). substeps, relax_iterations:
-    per load step, passed to ``ab_models.follow_trajectory``; tol, max_iterations, method:
-    the final ``ab_models.equilibrate``. mirror_ends: the tissue has images across the end
-    planes (ends must be "fixed"); end agents are then left free. Returns a :class:`DriveReport`.
-    """
-    import ab_models
-
-    t_start = time.perf_counter()
-    W = _Applier(operator, tissue.images)
-    _check_inputs(tissue, history, W, ends, inner_radius, length, lumen_depth)
-    if mirror_ends and ends != "fixed":
-        raise CouplingError("mirror_ends needs ends='fixed' (the end planes stay in place only then)")
-    diameter = 2.0 * float(np.max(tissue.radius))
-    depth = diameter if lumen_depth is None else float(lumen_depth)
-    report = DriveReport(lumen_depth_mm=depth)
+def _follow_history(tissue, field, history: FEHistory, W: _Applier, report: DriveReport, substeps: int,
+                    relax_iterations: int, progress: bool) -> None:
+    """Move the agents through the FE load steps 1..S-1 (``ab_models.follow_trajectory``),
+    recording each step in ``report``."""
     disp = history.displacement
-    S = disp.shape[0]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=S - 1, desc="drive (FE load steps)", unit="step")
+    bar = tqdm(total=disp.shape[0] - 1, desc="drive (FE load steps)", unit="step") if progress else None
     try:
-        for s in range(1, S):
+        for s in range(1, disp.shape[0]):
             t0 = time.perf_counter()
             increment = W(disp[s] - disp[s - 1])
             tr = ab_models.follow_trajectory(tissue, field, increment, substeps=substeps,
@@ -187,26 +161,66 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str, inne
     finally:
         if bar is not None:
             bar.close()
-    report.drive_wall_s = time.perf_counter() - t_start
 
-    final = tissue.reference + W(disp[-1])
-    r_ref = np.hypot(tissue.reference[:, 1], tissue.reference[:, 2])
+
+def _fix_lumen_and_ends(tissue, final: np.ndarray, history: FEHistory, near_lumen, depth: float,
+                        diameter: float, fix_ends: bool) -> tuple[int, int]:
+    """Put the lumen agents (``near_lumen`` within ``depth`` mm, reference state) at their
+    final FE-interpolated positions and fix them; with ``fix_ends`` put the agents within one
+    ``diameter`` of the mesh's end planes at their interpolated x and fix them axially.
+    ``final`` (M,3) mm: the interpolated final positions of every tissue agent. Returns
+    (lumen agents, end agents)."""
     real = np.arange(tissue.n_agents) < tissue.n_real
-    lumen = (r_ref <= inner_radius + depth) & real
+    lumen = np.asarray(near_lumen(tissue.reference, depth), bool) & real
     tissue.positions[lumen] = final[lumen]
     tissue.mobile[lumen] = False
-    report.lumen_agents = int(lumen.sum())
-    if ends == "fixed" and not mirror_ends:
-        x0 = float(history.nodes[:, 0].min())
+    n_end = 0
+    if fix_ends:
+        x0, x1 = float(history.nodes[:, 0].min()), float(history.nodes[:, 0].max())
         xr = tissue.reference[:, 0]
-        end = ((xr <= x0 + diameter) | (xr >= x0 + length - diameter)) & real
+        end = ((xr <= x0 + diameter) | (xr >= x1 - diameter)) & real
         tissue.positions[end, 0] = final[end, 0]
         tissue.mobile[end, 0] = False
-        report.end_agents = int(end.sum())
+        n_end = int(end.sum())
     if tissue.images is not None:
         tissue.images.apply(tissue.positions)
     tissue.invalidate()
+    return int(lumen.sum()), n_end
 
+
+def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str,
+                 near_lumen: Callable[[np.ndarray, float], np.ndarray], lumen_depth: float | None = None,
+                 substeps: int = 4, relax_iterations: int = 50,
+                 tol: float = 1e-3, max_iterations: int = 20000, progress: bool = True,
+                 method: str = "fire", mirror_ends: bool = False) -> DriveReport:
+    """Drive ``tissue`` (ab_models.Tissue, changed in place) along the FE history (paper §2.3).
+
+    operator: W (M real agents × N FE nodes) built on ``tissue.reference[:tissue.n_real]``
+    (images excluded; a csr_matrix from
+    :func:`coupling.interpolation_operator` or a :class:`TrilinearInterpolation`).
+    ends: "free" or "fixed" (agents within one diameter of the FE mesh's end planes x = x_min
+    and x = x_max fixed axially at their interpolated x). near_lumen(points (M,3) mm,
+    depth mm) -> (M,) bool: the points within ``depth`` of the vessel's lumen surface (the
+    wall geometry's test, e.g. r < R_i + depth for a tube); lumen_depth in mm (None: one agent
+    diameter, 2·max radius). substeps, relax_iterations:
+    per load step, passed to ``ab_models.follow_trajectory``; tol, max_iterations, method:
+    the final ``ab_models.equilibrate``. mirror_ends: the tissue has images across the end
+    planes (ends must be "fixed"); end agents are then left free. Returns a :class:`DriveReport`.
+    """
+    t_start = time.perf_counter()
+    W = _Applier(operator, tissue.images)
+    _check_inputs(tissue, history, W, ends, near_lumen, lumen_depth)
+    if mirror_ends and ends != "fixed":
+        raise CouplingError("mirror_ends needs ends='fixed' (the end planes stay in place only then)")
+    diameter = 2.0 * float(np.max(tissue.radius))
+    depth = diameter if lumen_depth is None else float(lumen_depth)
+    report = DriveReport(lumen_depth_mm=depth)
+    _follow_history(tissue, field, history, W, report, substeps, relax_iterations, progress)
+    report.drive_wall_s = time.perf_counter() - t_start
+
+    final = tissue.reference + W(history.displacement[-1])
+    report.lumen_agents, report.end_agents = _fix_lumen_and_ends(
+        tissue, final, history, near_lumen, depth, diameter, fix_ends=ends == "fixed" and not mirror_ends)
     t0 = time.perf_counter()
     eq = ab_models.equilibrate(tissue, field, tol=tol, max_iterations=max_iterations, method=method,
                                progress=progress)

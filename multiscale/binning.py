@@ -1,4 +1,4 @@
-"""Cylindrical stress components and the paper's (x, r) bins (paper §2.5, design §5).
+"""Cylindrical stress components and the paper's (x, r) bins (paper §2.5).
 
 Both models' stresses are rotated to cylindrical components, then averaged over theta in
 square bins of the deformed (x, r) plane that the FE and AB data share.

@@ -5,18 +5,21 @@ Sizes are exact for the structured tube (cells, nodes, dofs) and estimates for t
 seeded tissue). Times and memory come from the measured rates in `results/cost_model.json`
 (written by `python -m multiscale.experiments.cost_model` from measured runs: times and
 memory scale linearly with dofs and agents, as the benchmarks show) when it exists, otherwise
-from `DEFAULT_RATES` below: the budgets of design §7, stated as such in the output.
+from `DEFAULT_RATES` below: rough budgets, stated as such in the output.
 """
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
-from .pipeline import expected_agents
+from ab_models import image_depth
 
-# Design §7 budgets, used only until results/cost_model.json holds measured rates.
+from .geometry import expected_agents, geometry_from_scene
+
+# Rough budgets, used only until results/cost_model.json holds measured rates.
 DEFAULT_RATES = {
-    "source": "design budgets (no results/cost_model.json yet)",
+    "source": "rough budgets (no results/cost_model.json yet)",
     "bonds_per_agent": 6.0,
     "fe_seconds_per_newton_per_dof": 1.5 / 64_000,
     "newton_iterations_per_step": 4.0,
@@ -51,20 +54,15 @@ def fe_size(scene: dict) -> dict:
 def expected_images(scene: dict, agents: int) -> int:
     """Mirror-image agents (``ab_models.symmetry``) the scene adds: the agents within the
     image depth of each symmetry plane (the quarter's y = 0 and z = 0, mirrored ends)."""
-    import math
-
-    from ab_models.symmetry import image_depth
-
-    from .pipeline import wall_volume
     g, a = scene["geometry"], scene["agents"]
     depth = image_depth(a["radius_mm"], a["bond_cutoff"])
     area = 0.0
     if g["sector"] == "quarter":
         area += 2 * (g["outer_radius_mm"] - g["inner_radius_mm"]) * g["length_mm"]
-    if scene["coupling"].get("mirror_ends"):
+    if scene["coupling"]["mirror_ends"]:
         ring = math.pi * (g["outer_radius_mm"] ** 2 - g["inner_radius_mm"] ** 2)
         area += 2 * (ring / 4 if g["sector"] == "quarter" else ring)
-    return int(round(agents / wall_volume(scene) * area * depth))
+    return int(round(agents / geometry_from_scene(scene).wall_volume() * area * depth))
 
 
 def estimate(scene: dict) -> dict:

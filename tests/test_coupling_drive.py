@@ -43,6 +43,11 @@ def affine_history(nodes, cells, maps):
                      stress_cylindrical=np.zeros((E, 3)), centre_deformed=nodes[cells].mean(axis=1))
 
 
+def near_lumen(points, depth):
+    """The test tube's lumen layer: r < RI + depth (mm)."""
+    return np.hypot(points[:, 1], points[:, 2]) < RI + depth
+
+
 def stretch(lx, lr):
     return np.diag([lx, lr, lr])
 
@@ -58,13 +63,13 @@ def test_homogeneous_stretch_of_force_free_tissue_lands_on_affine_map(ends):
             (stretch(1.03, 1.16), np.array([0.001, 0.003, -0.001]))]
     history = affine_history(nodes, cells, maps)
     W = interpolation_operator(nodes, cells, tissue.reference)
-    rep = drive_tissue(tissue, field, history, W, ends=ends, inner_radius=RI, length=L, progress=False)
+    rep = drive_tissue(tissue, field, history, W, ends=ends, near_lumen=near_lumen, progress=False)
     A, c = maps[-1]
     expected = tissue.reference @ A.T + c  # independent of W
     assert np.abs(tissue.positions - expected).max() < 1e-12
     assert rep.max_deviation_mm < 1e-12 and len(rep.steps) == 3
     r_ref = np.hypot(tissue.reference[:, 1], tissue.reference[:, 2])
-    lumen = r_ref <= RI + 2 * R
+    lumen = r_ref < RI + 2 * R
     assert rep.lumen_agents == lumen.sum() > 0
     assert not tissue.mobile[lumen].any() and tissue.mobile[~lumen].any()
     xr = tissue.reference[:, 0]
@@ -83,6 +88,7 @@ def rotation(angle, axis):
     return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
+@pytest.mark.slow
 def test_bonded_tissue_carried_by_rigid_motion_ends_on_rigid_map():
     nodes, cells = tube()
     pts = lattice_in_tube(nodes, cells, spacing=2 * R)  # in contact: bonds at rest length 2R
@@ -92,7 +98,7 @@ def test_bonded_tissue_carried_by_rigid_motion_ends_on_rigid_map():
     maps = [(rotation(0.05 * s, [1, 0.2, 0]), np.array([0.002 * s, 0.0, 0.001 * s])) for s in range(1, 5)]
     history = affine_history(nodes, cells, maps)
     interp = build_interpolation(nodes, cells, tissue.reference)
-    rep = drive_tissue(tissue, field, history, interp, ends="fixed", inner_radius=RI, length=L, tol=1e-6,
+    rep = drive_tissue(tissue, field, history, interp, ends="fixed", near_lumen=near_lumen, tol=1e-6,
                        progress=False)
     A, c = maps[-1]
     expected = tissue.reference @ A.T + c
@@ -107,6 +113,7 @@ def test_bonded_tissue_carried_by_rigid_motion_ends_on_rigid_map():
     assert rep.final_max_deviation_mm == pytest.approx(dev, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_stretched_bonded_tissue_follows_fe_and_lumen_is_exact():
     """A bonded tissue under a homogeneous stretch: the lumen agents are exactly at their
     FE positions, the interior stays near the affine map (the free outer surface relaxes)."""
@@ -117,7 +124,7 @@ def test_stretched_bonded_tissue_follows_fe_and_lumen_is_exact():
     maps = [(stretch(1.0, 1.0 + 0.02 * s), np.zeros(3)) for s in range(1, 4)]
     history = affine_history(nodes, cells, maps)
     W = interpolation_operator(nodes, cells, tissue.reference)
-    rep = drive_tissue(tissue, field, history, W, ends="fixed", inner_radius=RI, length=L, progress=False)
+    rep = drive_tissue(tissue, field, history, W, ends="fixed", near_lumen=near_lumen, progress=False)
     expected = tissue.reference @ maps[-1][0].T
     lumen = ~tissue.mobile[:, 1]
     assert np.abs(tissue.positions[lumen] - expected[lumen]).max() < 1e-12
@@ -133,7 +140,7 @@ def test_bad_drive_input():
     field = ab_models.ForceField(MEDIA)
     history = affine_history(nodes, cells, [(stretch(1.0, 1.1), np.zeros(3))])
     W = interpolation_operator(nodes, cells, tissue.reference)
-    kw = dict(inner_radius=RI, length=L, progress=False)
+    kw = dict(near_lumen=near_lumen, progress=False)
     with pytest.raises(CouplingError, match="ends must be one of"):
         drive_tissue(tissue, field, history, W, ends="clamped", **kw)
     with pytest.raises(CouplingError, match="operator has shape"):
@@ -143,7 +150,7 @@ def test_bad_drive_input():
     assert not np.array_equal(tissue.order, np.arange(len(pts)))
     with pytest.raises(CouplingError, match="build the operator on tissue.reference"):
         drive_tissue(tissue, field, history, W_wrong, ends="free", **kw)
-    with pytest.raises(CouplingError, match="differs from the FE mesh's axial extent"):
-        drive_tissue(tissue, field, history, W, ends="free", inner_radius=RI, length=2 * L, progress=False)
+    with pytest.raises(CouplingError, match="near_lumen must be a function"):
+        drive_tissue(tissue, field, history, W, ends="free", near_lumen=RI, progress=False)
     with pytest.raises(CouplingError, match="must be a scipy.sparse matrix"):
         drive_tissue(tissue, field, history, W.toarray(), ends="free", **kw)

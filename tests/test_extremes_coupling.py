@@ -1,4 +1,4 @@
-"""Extremes of the coupling (issue 5, item 2): agents exactly on hex faces, edges and nodes
+"""Extremes of the coupling: agents exactly on hex faces, edges and nodes
 and just outside the mesh; NaN in positions, nodes and FE history files; degenerate,
 tangled and inverted hexes; a zero-pressure (all-zero) FE history that must move nothing.
 
@@ -266,6 +266,7 @@ def test_inverted_hex_in_fe_history_is_named_when_coupling(tmp_path):
         build_interpolation(h.nodes, h.cells, [[1.0, 1.5, 0.1]])
 
 
+@pytest.mark.slow
 def test_zero_pressure_history_moves_nothing():
     """Pressure 0 for the agents: an all-zero FE history drives an equilibrated tissue
     nowhere (lumen fixed at its reference, the rest re-equilibrated in place)."""
@@ -289,7 +290,8 @@ def test_zero_pressure_history_moves_nothing():
     before = tissue.positions.copy()
     hist = _history(nodes, cells)
     W = build_interpolation(nodes, cells, tissue.reference)
-    rep = drive_tissue(tissue, field, hist, W, ends="fixed", inner_radius=1.26, length=4.5, tol=1e-7,
+    rep = drive_tissue(tissue, field, hist, W, ends="fixed", tol=1e-7,
+                       near_lumen=lambda p, d: np.hypot(p[:, 1], p[:, 2]) < 1.26 + d,
                        progress=False)
     assert np.all(np.isfinite(tissue.positions))
     assert rep.converged
@@ -299,5 +301,5 @@ def test_zero_pressure_history_moves_nothing():
     moved = np.linalg.norm(tissue.positions - before, axis=1).max()
     assert rep.max_deviation_mm < 1e-5 * r and moved < 1e-5 * r
     # and the lumen agents are exactly where they were
-    lumen = np.hypot(before[:, 1], before[:, 2]) <= 1.26 + 2 * r
+    lumen = np.hypot(before[:, 1], before[:, 2]) < 1.26 + 2 * r
     assert lumen.any() and np.array_equal(tissue.positions[lumen], before[lumen])

@@ -1,4 +1,4 @@
-"""End to end on the coarse scene: FE -> seeding -> coupling -> analysis, files of design §6."""
+"""End to end on the coarse scene: FE -> seeding -> coupling -> analysis, and the files a run writes."""
 import json
 import subprocess
 import sys
@@ -6,7 +6,9 @@ import sys
 import h5py
 import numpy as np
 import pytest
+from fe_models.mesh import tube_arrays
 
+from multiscale.pipeline import drop_outside_mesh
 from multiscale.scene import load_scene
 
 
@@ -21,13 +23,15 @@ def coarse_run(tmp_path_factory):
     return out
 
 
-def test_run_writes_the_files_of_the_design(coarse_run):
+@pytest.mark.slow
+def test_run_writes_the_asked_for_files(coarse_run):
     for name in ["summary.json", "fe_history.h5", "bins.csv", "table.md", "heatmaps.png",
                  "agents.vtp"]:
         assert (coarse_run / name).is_file(), name
     assert not (coarse_run / "fe.xdmf").exists()  # not asked for
 
 
+@pytest.mark.slow
 def test_summary_has_every_block(coarse_run):
     s = json.loads((coarse_run / "summary.json").read_text())
     for key in ["scene", "package_version", "geometry", "material", "fe", "ab", "stress", "wall_s"]:
@@ -52,6 +56,7 @@ def test_summary_has_every_block(coarse_run):
     assert s["stress"]["radial"]["fe_mean_mpa"] < 0
 
 
+@pytest.mark.slow
 def test_history_file_layout(coarse_run):
     with h5py.File(coarse_run / "fe_history.h5") as f:
         nodes = f["/mesh/nodes"][...]
@@ -69,8 +74,6 @@ def test_agents_outside_a_coarse_faceted_wall_are_dropped():
     """On a coarse tube the outer circle bulges past the faces (sag 0.044 mm at 16 cells
     around): points there beyond the snap distance are dropped, points inside or within it
     kept (and the sliver is where the dropped ones are)."""
-    from fe_models.mesh import tube_arrays
-    from multiscale.pipeline import drop_outside_mesh
     nodes, cells = tube_arrays(1.0, 1.26, 2.32, 2, 16, 4)
     rng = np.random.default_rng(0)
     n = 4000
