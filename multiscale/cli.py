@@ -3,7 +3,7 @@
     multiscale run [SCENE] --out DIR [--set section.key=value ...] [--overwrite] [--dry-run]
     multiscale calibrate fe|agents ...      (see `multiscale calibrate fe --help`)
     multiscale scenes                       (list the built-in scenes)
-    multiscale keys                         (every scene key, unit and default, as Markdown)
+    multiscale keys                         (every scene key, unit and default: docs/scene-keys.md)
 
 Bad input ends with one line `multiscale: error: ...` on stderr and exit status 2;
 numerical trouble with exit status 3. Nothing written earlier is touched by a failed run.
@@ -13,31 +13,26 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Callable
+
+from ab_models.calibration import main as calibrate_agents
+from ab_models.errors import ABInputError, NumericalError
+from coupling.errors import CouplingError
+from fe_models.calibration import main as calibrate_fe
+from fe_models.errors import ConvergenceError, FEInputError
+from mpi4py import MPI
+
+from .dryrun import describe
+from .errors import OutputError, SceneError
+from .pipeline import run_staged
+from .scene import builtin_scenes, load_scene, scene_keys_document
 
 EXIT_INPUT = 2
 EXIT_NUMERICAL = 3
-
-
-def _input_errors() -> tuple[type, ...]:
-    from .errors import OutputError, SceneError
-    classes: list[type] = [SceneError, OutputError]
-    for module, name in (("fe_models", "FEInputError"), ("ab_models", "ABInputError"),
-                         ("coupling", "CouplingError")):
-        try:
-            classes.append(getattr(__import__(module), name))
-        except (ImportError, AttributeError):
-            pass
-    return tuple(classes)
-
-
-def _numerical_errors() -> tuple[type, ...]:
-    classes: list[type] = []
-    for module, name in (("fe_models", "ConvergenceError"), ("ab_models", "NumericalError")):
-        try:
-            classes.append(getattr(__import__(module), name))
-        except (ImportError, AttributeError):
-            pass
-    return tuple(classes)
+#: errors reported as one line and exit status EXIT_INPUT: the user's input cannot be used
+INPUT_ERRORS = (SceneError, OutputError, FEInputError, ABInputError, CouplingError)
+#: errors reported with exit status EXIT_NUMERICAL: the computation failed
+NUMERICAL_ERRORS = (ConvergenceError, NumericalError)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -58,20 +53,14 @@ def _parser() -> argparse.ArgumentParser:
     cal.add_argument("model", choices=["fe", "agents"])
     cal.add_argument("rest", nargs=argparse.REMAINDER)
     sub.add_parser("scenes", help="list the built-in scenes")
-    sub.add_parser("keys", help="print every scene key with unit and default (Markdown)")
+    sub.add_parser("keys", help="print every scene key with unit and default (docs/scene-keys.md)")
     return p
 
 
 def _run(args) -> int:
-    from mpi4py import MPI
-
-    from .pipeline import run_staged
-    from .scene import load_scene
-
     comm = MPI.COMM_WORLD
     scene = load_scene(args.scene, args.overrides)
     if args.dry_run:
-        from .dryrun import describe
         if comm.rank == 0:
             print(describe(scene))
         return 0
@@ -99,33 +88,38 @@ def _print_summary(summary: dict, out: Path) -> None:
               f"robust {s['robust_inaccuracy_pct']:.1f} %")
 
 
+def reporting_errors(prog: str, action: Callable[[], int]) -> int:
+    """Run ``action``; an input error becomes one line ``PROG: error: ...`` on stderr and
+    EXIT_INPUT, a numerical failure ``PROG: numerical error: ...`` and EXIT_NUMERICAL."""
+    try:
+        return action()
+    except INPUT_ERRORS as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except NUMERICAL_ERRORS as exc:
+        print(f"{prog}: numerical error: {exc}", file=sys.stderr)
+        return EXIT_NUMERICAL
+
+
+def _command(args) -> int:
+    if args.command == "run":
+        return _run(args)
+    if args.command == "calibrate":
+        calibrate = calibrate_fe if args.model == "fe" else calibrate_agents
+        return calibrate(args.rest) or 0
+    if args.command == "scenes":
+        print("\n".join(builtin_scenes()))
+        return 0
+    if args.command == "keys":
+        print(scene_keys_document(), end="")
+        return 0
+    return 1
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = _parser().parse_args(argv)
-    try:
-        if args.command == "run":
-            return _run(args)
-        if args.command == "calibrate":
-            if args.model == "fe":
-                from fe_models.calibration import main as calibrate
-            else:
-                from ab_models.calibration import main as calibrate
-            return calibrate(args.rest) or 0
-        if args.command == "scenes":
-            from .scene import builtin_scenes
-            print("\n".join(builtin_scenes()))
-            return 0
-        if args.command == "keys":
-            from .scene import markdown_table
-            print(markdown_table())
-            return 0
-    except _input_errors() as exc:
-        print(f"multiscale: error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
-    except _numerical_errors() as exc:
-        print(f"multiscale: numerical error: {exc}", file=sys.stderr)
-        return EXIT_NUMERICAL
-    return 1
+    return reporting_errors("multiscale", lambda: _command(args))
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ def _run(tmp_path, *overrides):
     return json.loads((out / "summary.json").read_text())
 
 
+@pytest.mark.slow
 def test_coupled_wall_matches_fe_on_a_coarse_mesh(tmp_path):
     s = _run(tmp_path)
     circ = s["stress"]["circumferential"]

@@ -1,10 +1,13 @@
 """The command line: one-line errors, non-zero exits, and earlier results never touched."""
+import os
+import stat
 import subprocess
 import sys
 
 import pytest
 
 from multiscale import cli, outdir
+from multiscale.atomic import atomic_path, write_json, write_text
 from multiscale.errors import OutputError
 
 
@@ -13,6 +16,7 @@ def run_cli(*args):
                           text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_unknown_scene_key_is_one_line_and_exit_2(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[loading]\npresure_kpa = 3.0\n")
@@ -23,6 +27,7 @@ def test_unknown_scene_key_is_one_line_and_exit_2(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_occupied_output_folder_is_refused_and_untouched(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
@@ -74,6 +79,7 @@ def test_output_file_instead_of_folder(tmp_path):
         outdir.check_target(f, overwrite=True)
 
 
+@pytest.mark.slow
 def test_dry_run_describes_and_writes_nothing(tmp_path):
     out = tmp_path / "out"
     res = run_cli("run", "paper_fixed", "--out", str(out), "--dry-run")
@@ -84,11 +90,22 @@ def test_dry_run_describes_and_writes_nothing(tmp_path):
 
 
 def test_atomic_files_get_ordinary_permissions(tmp_path):
-    import os
-    import stat
-
-    from multiscale.atomic import write_text
     write_text(tmp_path / "a.txt", "x")
     mask = os.umask(0)
     os.umask(mask)
     assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == 0o666 & ~mask
+
+
+def test_atomic_path_keeps_the_suffix_and_leaves_nothing_on_failure(tmp_path):
+    """Writers that choose the format by the suffix (VTK, meshio) see the final one; a
+    failed write leaves the earlier file and no temporary."""
+    target = tmp_path / "agents.vtp"
+    write_text(target, "old")
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            assert tmp.suffix == ".vtp" and tmp.parent == tmp_path
+            tmp.write_text("half")
+            raise RuntimeError("writer failed")
+    assert target.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["agents.vtp"]
+    write_json(tmp_path / "s.json", {"a": 1}, fsync=True)
+    assert (tmp_path / "s.json").read_text() == '{\n  "a": 1\n}\n'

@@ -1,4 +1,4 @@
-"""The same scene under `mpirun -n 2` writes the same summary as one process (issue 4)."""
+"""The same scene under `mpirun -n 2` writes the same summary as one process."""
 import json
 import math
 import os
@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-pytestmark = pytest.mark.mpi
+pytestmark = [pytest.mark.mpi, pytest.mark.slow]
 
 
 def _numbers(tree, prefix=""):

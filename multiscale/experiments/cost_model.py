@@ -15,6 +15,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
+from multiscale.atomic import write_json
+
 RESULTS = Path(__file__).resolve().parents[2] / "results"
 
 
@@ -40,7 +44,6 @@ def rates(summaries: list[dict]) -> dict:
         agents = [s["ab"]["agents"] for s in summaries if "peak_rss_mib" in s]
         if len(set(agents)) > 1:
             # peak memory = base (interpreter, dolfinx, FE) + per agent: least squares
-            import numpy as np
             rss = [s["peak_rss_mib"] * 2**20 for s in summaries if "peak_rss_mib" in s]
             slope, base = np.polyfit(agents, rss, 1)
             out["bytes_per_agent"], out["base_bytes"] = float(slope), float(base)
@@ -54,7 +57,6 @@ def main(argv=None) -> int:
         return 2
     out = rates(list(_summaries(paths)))
     out["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    from multiscale.atomic import write_json
     write_json(RESULTS / "cost_model.json", out)
     print(json.dumps(out, indent=2))
     return 0

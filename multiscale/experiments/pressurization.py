@@ -11,22 +11,27 @@ or a path to a scene TOML. Each case runs like `multiscale run` into DIR/fixed a
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
+
+from mpi4py import MPI
+
+from multiscale.atomic import write_json, write_text
+from multiscale.cli import reporting_errors
+from multiscale.pipeline import run_staged
+from multiscale.report import table_markdown
+from multiscale.scene import load_scene
 
 SCALES = {"default": "default", "paper": "paper_{ends}", "coarse": "coarse"}
 
 
 def scene_for(scale: str, ends: str, overrides: list[str]):
-    from multiscale.scene import load_scene
     name = SCALES.get(scale, scale).format(ends=ends)
     return load_scene(name, [*overrides, f"loading.ends={ends}"])
 
 
 def report_markdown(summaries: dict[str, dict], title: str, out: Path | None = None) -> str:
-    from multiscale.report import table_markdown
     lines = [f"# {title}", ""]
     for ends, s in summaries.items():
         radii = {"fe_inner": s["fe"]["inner_radius_mm"], "fe_outer": s["fe"]["outer_radius_mm"],
@@ -44,12 +49,6 @@ def report_markdown(summaries: dict[str, dict], title: str, out: Path | None = N
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mpi4py import MPI
-
-    from multiscale.atomic import write_json, write_text
-    from multiscale.cli import _input_errors, _numerical_errors
-    from multiscale.pipeline import run_staged
-
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--ends", choices=["fixed", "free", "both"], default="both")
     p.add_argument("--scale", default="default", help="default | paper | coarse | SCENE.toml")
@@ -62,17 +61,16 @@ def main(argv: list[str] | None = None) -> int:
     cases = ["fixed", "free"] if args.ends == "both" else [args.ends]
     summaries = {}
     t0 = time.perf_counter()
-    try:
+
+    def run_cases() -> int:
         for ends in cases:
             scene = scene_for(args.scale, ends, args.overrides)
-            summaries[ends] = run_staged(scene, args.out / ends, args.overwrite, comm,
-                                         not args.no_progress)
-    except _input_errors() as exc:
-        print(f"pressurization: error: {exc}", file=sys.stderr)
-        return 2
-    except _numerical_errors() as exc:
-        print(f"pressurization: numerical error: {exc}", file=sys.stderr)
-        return 3
+            summaries[ends] = run_staged(scene, args.out / ends, args.overwrite, comm, not args.no_progress)
+        return 0
+
+    status = reporting_errors("pressurization", run_cases)
+    if status:
+        return status
     if comm.rank == 0:
         title = f"Pressurisation to 100 mmHg, scale '{args.scale}'"
         write_text(args.out / "report.md", report_markdown(summaries, title, args.out))

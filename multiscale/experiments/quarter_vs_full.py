@@ -1,4 +1,5 @@
-"""Quarter vessel and axial slab against the full vessel (issue 5, "model only what a scene requires").
+"""Quarter vessel and axial slab against the full vessel: the accuracy that modelling only
+the part of the vessel a scene needs costs.
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python -m multiscale.experiments.quarter_vs_full \
         --out out/quarter_vs_full [--free] [--noise] [--results results]
@@ -7,7 +8,7 @@ Runs, back to back, each as its own `multiscale run` process (so each pays its o
 and JIT cache load): the default scene (full vessel, ends fixed, seed 0), the quarter scene
 (seed 0), the slab scene; with --noise also both at seed 1 (realisation noise of the
 seeding; and the slab at seed 1); with --free the full and quarter vessels with free ends. os.getloadavg() is
-recorded before and after every run (2 shared cores: wall times are noisy).
+recorded before and after every run (wall times depend on what else the machine runs).
 
 Figures (written to RESULTS/quarter_vs_full.json and .md):
 * quarter vs full: `compare_bins` with the full vessel as reference, AB bins against AB
@@ -31,6 +32,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from multiscale.atomic import write_json_and_markdown
+from multiscale.binning import COMPONENTS, compare_bins
 
 ITEMS = "output.items=['summary','bins','table']"
 
@@ -69,7 +73,6 @@ def run_case(label: str, scene: str, overrides: list[str], out: Path, reuse: boo
 
 def read_bins(path: str):
     """bins.csv -> (x centres (nx,), r centres (nr,), fe (nx,nr,3), ab (nx,nr,3), fe_count, ab_count)."""
-    from multiscale.binning import COMPONENTS
     rows = list(csv.DictReader(open(path)))
     xs = sorted({float(r["x_mm"]) for r in rows})
     rs = sorted({float(r["r_mm"]) for r in rows})
@@ -96,7 +99,6 @@ def compare(ref: dict, test: dict, x_select=None, x_select_test=None) -> dict:
     """test against ref: per component the compare_bins figures for AB vs AB and FE vs FE,
     radii differences (mm), wall-time ratio. x_select: (ref x-bin indices) to compare with
     all of test's x-bins (slab), or with test's x_select_test bins."""
-    from multiscale.binning import compare_bins
     xr, rr, fer, abr, fcr, acr = read_bins(ref["bins"])
     xt, rt, fet, abt, fct, act = read_bins(test["bins"])
     if x_select is not None:
@@ -202,7 +204,6 @@ def main(argv=None) -> int:
             comps[name] = compare(runs[ref], runs[test])
     res = {"command": "python -m multiscale.experiments.quarter_vs_full " + " ".join(argv or sys.argv[1:]),
            "date": time.strftime("%Y-%m-%d %H:%M"), "runs": list(runs.values()), "comparisons": comps}
-    from multiscale.atomic import write_json_and_markdown
     write_json_and_markdown(args.results, "quarter_vs_full", res, markdown(res))
     print(markdown(res))
     return 0

@@ -18,6 +18,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pyvista as pv
+
+from multiscale.atomic import write_json_and_markdown
 
 COMPONENTS = ("circumferential", "radial", "axial")
 EDGES_MM = (0.0, 0.005, 0.03, 0.06, 0.10, 0.15, 0.20, 10.0)
@@ -25,7 +28,6 @@ EDGES_MM = (0.0, 0.005, 0.03, 0.06, 0.10, 0.15, 0.20, 10.0)
 
 def read_agents(run: Path):
     """(reference positions (M,3) mm, {component: (M,) MPa}) from RUN/agents.vtp."""
-    import pyvista as pv
     path = run / "agents.vtp"
     if not path.is_file():
         raise SystemExit(f"{path}: not found (run with output item agents_vtp)")
@@ -77,7 +79,6 @@ def main(argv=None) -> int:
     p.add_argument("--results", type=Path, default=Path("results"))
     args = p.parse_args(argv)
     res = profile(args.slab, args.full)
-    from multiscale.atomic import write_json_and_markdown
     write_json_and_markdown(args.results, "slab_profile", res, markdown(res))
     print(markdown(res))
     return 0

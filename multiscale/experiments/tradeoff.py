@@ -1,4 +1,4 @@
-"""Speed-accuracy trade-off study (issue 5): error against cost for every knob that costs time.
+"""Speed-accuracy trade-off study: error against cost for every knob that costs time.
 
     python -m multiscale.experiments.tradeoff [--knobs mesh,radius,steps,tol,relax] [--quick]
         [--reuse KNOB:VALUE=RUN_DIR ...]
@@ -34,9 +34,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
+from fe_models import tube_inflation_exact
 
-from multiscale.atomic import save_figure
+from multiscale.atomic import save_figure, write_json_and_markdown, write_text
+from multiscale.geometry import expected_agents
+from multiscale.scene import load_scene
 
 RESULTS = Path(__file__).resolve().parents[2] / "results"
 
@@ -57,13 +61,11 @@ BUDGETS_PCT = (20.0, 10.0, 5.0, 2.0)
 def reuse_run(run_dir: Path, overrides: list[str], base: str) -> dict:
     """A finished run (summary.json, bins.csv) standing in for one sweep point; its scene
     must match the base scene with `overrides` where the results depend on it."""
-    from multiscale.scene import load_scene
     run_dir = Path(run_dir)
     summary = json.loads((run_dir / "summary.json").read_text())
     bins = list(csv.DictReader(io.StringIO((run_dir / "bins.csv").read_text())))
     want = load_scene(base, overrides)
     got_agents = summary["ab"]["agents"]
-    from multiscale.pipeline import expected_agents
     checks = {
         "ends": (summary["fe"]["ends"], want["loading"]["ends"]),
         "cells": (summary["fe"]["cells"], want["mesh"]["n_radial"] * want["mesh"]["n_circumferential"]
@@ -118,7 +120,6 @@ def binned_error(bins, ref_bins, component: str) -> float:
 
 
 def fe_exact_error(summary: dict) -> float:
-    from fe_models import tube_inflation_exact
     g, fe = summary["geometry"], summary["fe"]
     inner, _, _ = tube_inflation_exact(summary["material"]["C_i0"], g["inner_radius_mm"],
                                        g["outer_radius_mm"], fe["pressure_mpa"], fe["ends"])
@@ -195,9 +196,6 @@ def markdown(rows: list[dict], recs: list[dict]) -> str:
 
 
 def plot(rows: list[dict], path: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
     for knob in dict.fromkeys(r["knob"] for r in rows):
         sel = [r for r in rows if r["knob"] == knob and not r["is_reference"]]
@@ -267,7 +265,6 @@ def main(argv=None) -> int:
 
 def _write(args, rows: list[dict], commit: str) -> None:
     """Write the CSV, JSON, Markdown and plot after every knob (a later failure keeps them)."""
-    from multiscale.atomic import write_json_and_markdown, write_text
     fields = list(dict.fromkeys(k for r in rows for k in r))
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=fields, restval="")

@@ -13,6 +13,7 @@ import json
 import sys
 from pathlib import Path
 
+from multiscale.atomic import write_json
 from multiscale.experiments import tradeoff as tr
 
 def main(argv=None) -> int:
@@ -39,7 +40,6 @@ def main(argv=None) -> int:
         print(rows[-1], flush=True)
     out = {"reference": {"run": str(ref_dir), "wall_s": ref["wall_s"], "agents": ref["ab"]["agents"]},
            "rows": rows}
-    from multiscale.atomic import write_json
     write_json(tr.RESULTS / "tradeoff_combined.json", out)
     return 0
 
