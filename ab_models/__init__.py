@@ -1,19 +1,28 @@
 """ab_models: centre-based agent model of arterial tissue (paper §2.2) in Numba.
 
-Units: mm, N, MPa. Public API: design §4b plus the tissue-level API (see docs/ab_models.md).
+Units: mm, N, MPa. Layers: force field (``ForceField``), neighbour list
+(``NeighbourList``), force evaluation (``tissue_forces``), integrators (``fire_init`` /
+``fire_step`` and the loops ``equilibrate``, ``follow_trajectory``). See docs/ab_models.md.
 """
 from .errors import ABInputError, NumericalError
 from .bonds import build_bonds
 from .seeding import seed_poisson_disc, seed_per_cell, default_min_distance
 from .interactions import interaction_forces, virial_stress, virial_pressure
 from .forcefield import ForceField, characteristic_force
+from .nlist import NeighbourList
+from .forces import ForceStats, evaluate_forces, tissue_forces, tissue_virial_stress
+from .fire import FireParameters, FireState, fire_init, fire_step
+from .checkpoint import checkpoint_writer, load_checkpoint
 from .preparation import box_mirror_walls, relax_overlaps
 from .symmetry import Images, image_depth, image_specs, make_mirrored_tissue, real_agents
 from .tissue import Tissue, make_tissue, save_tissue, load_tissue, write_vtp
-from .dynamics import (tissue_forces, tissue_virial_stress, equilibrate, follow_trajectory,
-                       overdamped_relax, EquilibrationReport, TrajectoryReport)
+from .dynamics import equilibrate, follow_trajectory, overdamped_relax, EquilibrationReport, TrajectoryReport
 
-__all__ = ["Images", "image_depth", "image_specs", "make_mirrored_tissue", "real_agents", "box_mirror_walls", "relax_overlaps", "ABInputError", "NumericalError", "seed_poisson_disc", "seed_per_cell", "default_min_distance", "build_bonds", "interaction_forces", "virial_stress",
-           "virial_pressure", "ForceField", "characteristic_force", "Tissue", "make_tissue", "save_tissue",
-           "load_tissue", "write_vtp", "tissue_forces", "tissue_virial_stress", "equilibrate",
-           "follow_trajectory", "overdamped_relax", "EquilibrationReport", "TrajectoryReport"]
+__all__ = ["ABInputError", "NumericalError", "build_bonds", "seed_poisson_disc", "seed_per_cell",
+           "default_min_distance", "interaction_forces", "virial_stress", "virial_pressure", "ForceField",
+           "characteristic_force", "NeighbourList", "ForceStats", "evaluate_forces", "tissue_forces",
+           "tissue_virial_stress", "FireParameters", "FireState", "fire_init", "fire_step", "checkpoint_writer",
+           "load_checkpoint", "box_mirror_walls", "relax_overlaps", "Images", "image_depth", "image_specs",
+           "make_mirrored_tissue", "real_agents", "Tissue", "make_tissue", "save_tissue", "load_tissue",
+           "write_vtp", "equilibrate", "follow_trajectory", "overdamped_relax", "EquilibrationReport",
+           "TrajectoryReport"]

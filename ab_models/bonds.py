@@ -3,6 +3,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import ABInputError
+from .neighbours import bond_csr, csr_to_pairs
 
 
 def check_positions(positions, name="positions"):
@@ -40,8 +41,7 @@ def build_bonds(positions, radii, cutoff):
         raise ABInputError(f"build_bonds: cutoff must be positive (multiple of R_i + R_j), got {cutoff!r}")
     if p.shape[0] < 2:
         return np.zeros((0, 2), np.int64)
-    from .neighbours import bond_csr, csr_to_pairs  # Numba cell list (rows sorted: pairs come out lexsorted)
-    ptr, nbr, _, _ = bond_csr(p, r, float(cutoff))
+    ptr, nbr, _, _ = bond_csr(p, r, float(cutoff))  # rows sorted: the pairs come out lexsorted
     return csr_to_pairs(ptr, nbr)
 
 

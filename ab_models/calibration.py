@@ -35,10 +35,11 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import nnls
 
-from ._atomic import write_text_atomic
-from .dynamics import equilibrate, tissue_forces, tissue_virial_stress
+from .dynamics import equilibrate
 from .errors import ABInputError, NumericalError
 from .forcefield import ForceField
+from .forces import tissue_forces, tissue_virial_stress
+from .nlist import NeighbourList
 from .seeding import default_min_distance, seed_poisson_disc
 from .preparation import box_mirror_walls, relax_overlaps
 from .tissue import make_tissue
@@ -158,6 +159,26 @@ def _lateral_reaction(faces, f):
     return 0.5 * (f[bottom, 1].sum() - f[top, 1].sum())
 
 
+def _basis_row(block, field, nl, mode, faces, area, area_y):
+    """The linear fit data at the current configuration: (H, G (6,)) MPa with the test's
+    stress = H + G c (H: repulsion plus the volumetric term; G_k: bond term k at c_k = 1)."""
+    t = block.tissue
+    unit = [ForceField(np.eye(6)[k], B=field.B, rest_length=field.rest_length,
+                       bond_compression=field.bond_compression) for k in range(6)]
+    hertz_only = ForceField(np.zeros(6), B=field.B, rest_length=field.rest_length,
+                            bond_compression=field.bond_compression)
+    fixed_part = ForceField(np.zeros(6), B=field.B, rest_length=field.rest_length,
+                            bond_compression=field.bond_compression, volume_modulus=field.volume_modulus,
+                            agent_volume=field.agent_volume)
+
+    def stress(ff):  # the test's stress (MPa) from forces ff
+        s = _reaction(block, ff) / area
+        return s - _lateral_reaction(faces, ff) / area_y if mode == "pure_shear" else s
+    h0 = stress(tissue_forces(t, hertz_only, nlist=nl))
+    h = stress(tissue_forces(t, fixed_part, nlist=nl)) if field.volumetric else h0
+    return h, [stress(tissue_forces(t, u, nlist=nl)) - h0 for u in unit]
+
+
 def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=False, mode="uniaxial"):
     """Stretch the block through ``stretches`` (first must be 1.0: free equilibration).
     Returns dict with per-stretch boundary stress (MPa), force (N), area (mm^2), virial
@@ -171,6 +192,7 @@ def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=
     t.positions[...] = block.seeded
     t.invalidate()
     t.mobile[...] = True
+    nl = NeighbourList(t)  # one list for the whole test (rebuilt in place when the agents have moved)
     out = {k: [] for k in ("stretch", "stress_mpa", "sigma_xx_mpa", "sigma_yy_mpa", "force_n", "area_mm2",
                            "virial_sphere_xx_mpa",
                            "virial_volume_xx_mpa", "virial_bound_mpa", "lateral_stretch_y", "lateral_stretch_z",
@@ -179,18 +201,11 @@ def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=
     xl = None
     faces = None
     prev = 1.0
-    unit = [ForceField(np.eye(6)[k], B=field.B, rest_length=field.rest_length,
-                       bond_compression=field.bond_compression) for k in range(6)]
-    hertz_only = ForceField(np.zeros(6), B=field.B, rest_length=field.rest_length,
-                            bond_compression=field.bond_compression)
-    fixed_part = ForceField(np.zeros(6), B=field.B, rest_length=field.rest_length,
-                            bond_compression=field.bond_compression, volume_modulus=field.volume_modulus,
-                            agent_volume=field.agent_volume)
     for j, lam in enumerate(stretches):
         if j == 0:
             if abs(lam - 1.0) > 1e-12:
                 raise ABInputError("calibration: the stretch list must start at 1.0")
-            rep = equilibrate(t, field, tol=tol, max_iterations=max_iterations)
+            rep = equilibrate(t, field, tol=tol, max_iterations=max_iterations, nlist=nl)
             xl = t.positions[block.left, 0].mean()
             t.mobile[block.left | block.right, 0] = False
             g = 2.0 * float(t.radius.mean())
@@ -209,16 +224,16 @@ def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=
             t.positions[:, 0] = xl + (lam / prev) * (t.positions[:, 0] - xl)
             if mode == "pure_shear":
                 t.positions[:, 1] = yc + (prev / lam) * (t.positions[:, 1] - yc)
-            rep = equilibrate(t, field, tol=tol, max_iterations=max_iterations)
+            rep = equilibrate(t, field, tol=tol, max_iterations=max_iterations, nlist=nl)
         prev = lam
-        f = tissue_forces(t, field)
+        f = tissue_forces(t, field, nlist=nl)
         force = _reaction(block, f)
         area = _section(block, mode, lam)
         area_y = block.area_y0 * lam
         syy = _lateral_reaction(faces, f) / area_y if mode == "pure_shear" else 0.0
         length = t.positions[block.right, 0].mean() - t.positions[block.left, 0].mean()
-        s_sph = tissue_virial_stress(t, field)[:, 0, 0].mean()
-        s_vol = tissue_virial_stress(t, field, volume=area * length / t.n_agents)[:, 0, 0].mean()
+        s_sph = tissue_virial_stress(t, field, nlist=nl)[:, 0, 0].mean()
+        s_vol = tissue_virial_stress(t, field, volume=area * length / t.n_agents, nlist=nl)[:, 0, 0].mean()
         x = t.positions[:, 0]
         grip_spread = max(np.ptp(x[block.left]), np.ptp(x[block.right]))
         absreact = 0.5 * (np.abs(f[block.left, 0]).sum() + np.abs(f[block.right, 0]).sum())
@@ -231,12 +246,9 @@ def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=
                      ("iterations", rep.iterations), ("converged", rep.converged)):
             out[k].append(float(v) if not isinstance(v, bool) else v)
         if basis:
-            def stress(ff):  # the test's stress (MPa) from forces ff
-                s = _reaction(block, ff) / area
-                return s - _lateral_reaction(faces, ff) / area_y if mode == "pure_shear" else s
-            h0 = stress(tissue_forces(t, hertz_only))
-            H.append(stress(tissue_forces(t, fixed_part)) if field.volumetric else h0)
-            G.append([stress(tissue_forces(t, u)) - h0 for u in unit])
+            h, g = _basis_row(block, field, nl, mode, faces, area, area_y)
+            H.append(h)
+            G.append(g)
     if basis:
         out["H"] = np.array(H)
         out["G"] = np.array(G)

@@ -6,7 +6,7 @@ import numpy as np
 from . import kernels
 from .errors import ABInputError
 
-REST_MODES = ("contact", "tissue", "initial")
+REST_MODES = ("contact", "initial")
 COMPRESSION_MODES = ("none", "odd")
 
 
@@ -37,8 +37,8 @@ class ForceField:
       (c_a + c_b)/2 (symmetric, keeps c_k >= 0, equals c_a within a layer).
     * ``B``: Hertz elastic constant of eq. 1, MPa (paper 0.2).
     * ``rest_length``: "contact" (paper: every bond's rest length is r_i + r_j) or
-      "tissue" (alias "initial"): the per-bond rest length stored in ``Tissue.bond_rest``
-      (set by ``make_tissue``; ISR3D keeps each bond's initial length).
+      "initial": the per-bond rest length stored in ``Tissue.bond_rest`` (set by
+      ``make_tissue``; ISR3D keeps each bond's initial length).
     * ``bond_compression``: "none" (paper eq. 2 and ISR3D: a bond shorter than its rest
       length exerts no force) or "odd" (it pushes with the odd extension of the polynomial,
       (R1 + R2)^2 sum_k c_k |s|^(k-1) s, so the stress-free network resists compression as
@@ -64,6 +64,9 @@ class ForceField:
         if not (np.isfinite(self.B) and self.B > 0):
             raise ABInputError(f"ForceField: B must be a positive number of MPa, got {self.B!r}")
         self.B = float(self.B)
+        if self.rest_length == "tissue":
+            raise ABInputError("ForceField: rest_length 'tissue' is now called 'initial' (the per-bond rest "
+                               "length of Tissue.bond_rest); pass rest_length='initial'")
         if self.rest_length not in REST_MODES:
             raise ABInputError(f"ForceField: rest_length must be one of {REST_MODES}, got {self.rest_length!r}")
         if self.bond_compression not in COMPRESSION_MODES:
@@ -123,14 +126,14 @@ def characteristic_force(field, radius):
     if not r > 0:
         raise ABInputError(f"characteristic_force: radius must be positive, got {r}")
     fr = kernels.hertz_force(r, r, r, field.B)
-    fb = max(kernels.bond_force(2.3 * r, 2.0 * r, r, r, field.coefficients, k) for k in range(field.n_layers))
+    fb = max(kernels.bond_force(2.3 * r, 2.0 * r, 2.0 * r, field.coefficients, k) for k in range(field.n_layers))
     return max(abs(fr), abs(fb))
 
 
 def characteristic_stiffness(field, radius):
     """A pair stiffness scale (N/mm): the characteristic force over the radius, plus the
     volumetric term's stiffness per neighbour: 3 K V / L^2 (one agent among fixed
-    neighbours, L = 2 R) spread over ``dynamics.COORDINATION`` = 12 neighbours. (The bound
+    neighbours, L = 2 R) spread over ``COORDINATION`` = 12 neighbours. (The bound
     of its stiffest collective mode, ~36 K V / L^2, made the default scene's free-end
     equilibration take 531 instead of 404 FIRE iterations for the same result; what had
     made FIRE oscillate were agents whose bonds barely span 3D, now excluded from the term,

@@ -1,11 +1,12 @@
-"""Public pair-interaction API of design §4b: interaction_forces, virial_stress,
-virial_pressure (thin wrappers that build a merged CSR list and call the Numba kernels)."""
+"""Public pair-interaction API on explicit bond lists: interaction_forces, virial_stress,
+virial_pressure (thin wrappers that build a pair-list CSR and call ``kernels.forces_csr`` /
+``kernels.virial_csr``)."""
 import numpy as np
 
 from . import kernels, volumetric
 from .bonds import check_positions, check_radii, overlapping_pairs
 from .errors import ABInputError
-from .forcefield import validate_coefficients
+from .forcefield import COMPRESSION_MODES, ForceField, validate_coefficients
 from .neighbours import pairs_to_csr
 
 #: Largest radius ratio R1/R2 for which paper eq. 1 is defined at every overlap: the
@@ -81,7 +82,6 @@ def _prepare(positions, radii, bonds, coefficients, B, rest_length):
 
 def _volumetric_terms(p, bonds, reference, volume_modulus, agent_volume):
     """(flag, q (M,10), reference (M,3)) of the volumetric term (``ab_models.volumetric``)."""
-    from .forcefield import ForceField
     f = ForceField(np.zeros(6), volume_modulus=volume_modulus, agent_volume=agent_volume)  # validates
     if not f.volumetric:
         return False, np.zeros((1, 10)), p
@@ -96,7 +96,6 @@ def _volumetric_terms(p, bonds, reference, volume_modulus, agent_volume):
 
 
 def _compress_flag(bond_compression):
-    from .forcefield import COMPRESSION_MODES
     if bond_compression not in COMPRESSION_MODES:
         raise ABInputError(f"bond_compression must be one of {COMPRESSION_MODES}, got {bond_compression!r}")
     return bond_compression == "odd"
@@ -117,7 +116,7 @@ def interaction_forces(positions, radii, bonds, coefficients, B=0.2, rest_length
     p, r, ptr, nbr, rest, rows, table, bonds = _prepare(positions, radii, bonds, coefficients, B, rest_length)
     vol, q, x0 = _volumetric_terms(p, bonds, reference_positions, volume_modulus, agent_volume)
     out = np.empty_like(p)
-    kernels.forces_csr(p, r, ptr, nbr, rest, rows, table, float(B), False, compress, vol, q, x0, out)
+    kernels.forces_csr(p, r, ptr, nbr, rest, rows, table, float(B), compress, vol, q, x0, out)
     return out
 
 
@@ -137,8 +136,8 @@ def _volume(volume, r):
 
 def virial_stress(positions, radii, bonds, coefficients, B=0.2, rest_length=None, volume=None,
                   bond_compression="none", volume_modulus=0.0, agent_volume=None, reference_positions=None):
-    """Per-agent virial stress (M,3,3) in MPa, tension positive (design §3, paper eq. 4
-    in tensor form): sigma_i = 1/V_i sum_j F_ij l_ij n_ij n_ij^T over bonds and all
+    """Per-agent virial stress (M,3,3) in MPa, tension positive (paper eq. 4 in tensor
+    form): sigma_i = 1/V_i sum_j F_ij l_ij n_ij n_ij^T over bonds and all
     overlapping pairs, l_ij = R_i + (d_ij - R_i - R_j)/2. volume None: sphere volume
     4/3 pi R_i^3 (paper); a scalar or (M,) mm^3: tissue volume per agent. bond_compression,
     volume_modulus, agent_volume and reference_positions as in interaction_forces (the
@@ -148,7 +147,7 @@ def virial_stress(positions, radii, bonds, coefficients, B=0.2, rest_length=None
     vflag, q, _ = _volumetric_terms(p, bonds, reference_positions, volume_modulus, agent_volume)
     vol = _volume(volume, r)
     out = np.empty((p.shape[0], 3, 3))
-    kernels.virial_csr(p, r, ptr, nbr, rest, rows, table, float(B), False, compress, vflag, q, vol, out)
+    kernels.virial_csr(p, r, ptr, nbr, rest, rows, table, float(B), compress, vflag, q, vol, out)
     return out
 
 

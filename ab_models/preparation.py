@@ -13,6 +13,7 @@ import numpy as np
 from .dynamics import equilibrate
 from .errors import ABInputError
 from .forcefield import ForceField
+from .symmetry import make_mirrored_tissue
 from .tissue import make_tissue
 
 
@@ -48,7 +49,6 @@ def relax_overlaps(points: np.ndarray, radius: float, walls: np.ndarray, B: floa
         raise ABInputError(f"relax_overlaps: radius must be > 0 mm, got {radius!r}")
     both = np.concatenate([points, walls])
     if planes:
-        from .symmetry import make_mirrored_tissue
         depth = 3.0 * radius if image_depth is None else float(image_depth)
         tissue = make_mirrored_tissue(both, float(radius), planes, depth,
                                       image_of=np.arange(len(both)) < len(points), cutoff=1.0,

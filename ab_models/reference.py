@@ -5,6 +5,8 @@ accumulated with ``np.add.at``.
 """
 import numpy as np
 
+from .volumetric import volumetric_energy_np, volumetric_forces_np, volumetric_pressure_terms_np
+
 
 def hertz_force_np(d, r1, r2, b):
     """Vectorised paper eq. 1 (N, > 0 repulsive); zero where d >= r1 + r2."""
@@ -73,24 +75,27 @@ def _pair_terms(pos, rad, bonds, coefficients, b, rest_length):
     return bonds, coef, rest, ov
 
 
-def interaction_forces_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, compress=False,
-                          volume_modulus=0.0, agent_volume=None, reference_positions=None):
-    """Reference of ab_models.interaction_forces (M,3) N."""
+def _pair_forces_np(pos, rad, bonds, coefficients, b, rest_length, compress):
+    """(i, j, x_j - x_i, d, scalar force) for the bonds (eq. 2), then for all overlapping
+    pairs (eq. 1, negative: repulsion)."""
     bonds, coef, rest, ov = _pair_terms(pos, rad, bonds, coefficients, b, rest_length)
-    out = np.zeros_like(pos)
-    for pairs, scal in ((bonds, "bond"), (ov, "hertz")):
+    for pairs, bonded in ((bonds, True), (ov, False)):
         i, j = pairs[:, 0], pairs[:, 1]
         vec = pos[j] - pos[i]
         d = np.linalg.norm(vec, axis=1)
-        if scal == "bond":
-            f = bond_force_np(d, rest, rad[i], rad[j], coef, compress)
-        else:
-            f = -hertz_force_np(d, rad[i], rad[j], b)
+        f = bond_force_np(d, rest, rad[i], rad[j], coef, compress) if bonded else -hertz_force_np(d, rad[i], rad[j], b)
+        yield i, j, vec, d, f
+
+
+def interaction_forces_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, compress=False,
+                          volume_modulus=0.0, agent_volume=None, reference_positions=None):
+    """Reference of ab_models.interaction_forces (M,3) N."""
+    out = np.zeros_like(pos)
+    for i, j, vec, d, f in _pair_forces_np(pos, rad, bonds, coefficients, b, rest_length, compress):
         fv = (f / d)[:, None] * vec
         np.add.at(out, i, fv)
         np.add.at(out, j, -fv)
     if volume_modulus:
-        from .volumetric import volumetric_forces_np
         out += volumetric_forces_np(pos, reference_positions, bonds, volume_modulus, agent_volume)
     return out
 
@@ -102,7 +107,6 @@ def total_energy_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, comp
     bonds, coef, rest, ov = _pair_terms(pos, rad, bonds, coefficients, b, rest_length)
     ev = 0.0
     if volume_modulus:
-        from .volumetric import volumetric_energy_np
         ev = volumetric_energy_np(pos, reference_positions, bonds, volume_modulus, agent_volume)
     db = np.linalg.norm(pos[bonds[:, 1]] - pos[bonds[:, 0]], axis=1)
     do = np.linalg.norm(pos[ov[:, 1]] - pos[ov[:, 0]], axis=1)
@@ -113,24 +117,15 @@ def total_energy_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, comp
 def virial_stress_np(pos, rad, bonds, coefficients, b=0.2, rest_length=None, volume=None, compress=False,
                      volume_modulus=0.0, agent_volume=None, reference_positions=None):
     """Reference of ab_models.virial_stress (M,3,3) MPa."""
-    bonds, coef, rest, ov = _pair_terms(pos, rad, bonds, coefficients, b, rest_length)
     out = np.zeros((pos.shape[0], 3, 3))
     vol = 4.0 / 3.0 * np.pi * rad ** 3 if volume is None else np.broadcast_to(np.asarray(volume, float), rad.shape)
-    for pairs, scal in ((bonds, "bond"), (ov, "hertz")):
-        i, j = pairs[:, 0], pairs[:, 1]
-        vec = pos[j] - pos[i]
-        d = np.linalg.norm(vec, axis=1)
-        if scal == "bond":
-            f = bond_force_np(d, rest, rad[i], rad[j], coef, compress)
-        else:
-            f = -hertz_force_np(d, rad[i], rad[j], b)
+    for i, j, vec, d, f in _pair_forces_np(pos, rad, bonds, coefficients, b, rest_length, compress):
         nn = np.einsum("ka,kb->kab", vec, vec) / (d * d)[:, None, None]
         li = rad[i] + 0.5 * (d - rad[i] - rad[j])
         lj = rad[j] + 0.5 * (d - rad[i] - rad[j])
         np.add.at(out, i, (f * li)[:, None, None] * nn)
         np.add.at(out, j, (f * lj)[:, None, None] * nn)
     if volume_modulus:
-        from .volumetric import volumetric_pressure_terms_np
         out += volumetric_pressure_terms_np(pos, reference_positions, bonds, volume_modulus,
                                             agent_volume)[:, None, None] * np.eye(3)
     return out / vol[:, None, None]

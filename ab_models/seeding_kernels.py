@@ -94,6 +94,16 @@ def _valid(q0, q1, q2, lower, upper, h, dims, c0, c1, mask, bshift, grid, pts, l
     return c
 
 
+@njit(cache=True, inline="always")
+def _store(pts, grid, active, slot, c, i, q0, q1, q2):
+    """Accept point i = (q0, q1, q2) (mm): into pts, its grid cell c and active[slot]."""
+    pts[i, 0] = q0
+    pts[i, 1] = q1
+    pts[i, 2] = q2
+    grid[c] = i
+    active[slot] = i
+
+
 @njit(cache=True)
 def bridson_region(grid, dims, lower, upper, h, c0, c1, mask, bshift, pts, off, cap, d, k, state, lin):
     """Seed slab range [c0, c1) of the (padded, dims incl. padding) grid; points are written to pts[off:off+cap].
@@ -117,11 +127,7 @@ def bridson_region(grid, dims, lower, upper, h, c0, c1, mask, bshift, pts, off, 
                     continue
                 if n >= cap:
                     return -1
-                pts[off + n, 0] = q0
-                pts[off + n, 1] = q1
-                pts[off + n, 2] = q2
-                grid[c] = off + n
-                active[0] = off + n
+                _store(pts, grid, active, 0, c, off + n, q0, q1, q2)
                 n += 1
                 na = 1
                 while na > 0:
@@ -147,11 +153,7 @@ def bridson_region(grid, dims, lower, upper, h, c0, c1, mask, bshift, pts, off, 
                             continue
                         if n >= cap:
                             return -1
-                        pts[off + n, 0] = q0
-                        pts[off + n, 1] = q1
-                        pts[off + n, 2] = q2
-                        grid[c] = off + n
-                        active[na] = off + n
+                        _store(pts, grid, active, na, c, off + n, q0, q1, q2)
                         na += 1
                         n += 1
                     na -= 1

@@ -1,9 +1,9 @@
 """Sliced-ELLPACK (SELL-C) copy of the neighbour list and the paper-case force kernel on it.
 
-The CSR kernels (``kernels.forces_nl_fast``) vectorise each agent's own short loop (~12
-entries): one vector iteration plus a scalar remainder per agent, with a different trip
-count from agent to agent. Here the lanes of a vector belong to LANES agents instead
-(C = LANES: 8 with AVX-512, else 4; ``sell_ir.host_lanes``):
+A CSR kernel can vectorise only each agent's own short loop (~12 entries): one vector
+iteration plus a scalar remainder per agent, with a different trip count from agent to
+agent. Here the lanes of a vector belong to LANES agents instead (C = LANES: 8 with
+AVX-512, else 4; ``sell_ir.host_lanes``):
 
 * agents are taken in windows of ``WINDOW`` consecutive (space-filling-curve) agents and,
   inside a window, ordered by decreasing entry count, so that the agents of a block have
@@ -16,10 +16,11 @@ count from agent to agent. Here the lanes of a vector belong to LANES agents ins
 The kernels' loops over a block's entries are explicit vector IR (``sell_ir``): entry k of
 the C lanes is one vector. Each agent sums its own entries in their neighbour-list order,
 so its force does not depend on the thread count, the window or its block (bitwise).
-``dynamics`` builds the layout with each neighbour list (on first use) and uses it for
-uniform radii and one coefficient set, with or without the volumetric term (whose
-per-agent terms ``volumetric_terms_sell`` computes from the rows' bond entries);
-results/bench_ab.json has the timings against the CSR kernels on the paper's vessel.
+``forces.evaluate_forces`` uses it for uniform radii and one coefficient set, with or
+without the volumetric term (whose per-agent terms ``volumetric_terms_sell`` computes from
+the rows' bond entries); ``nlist.NeighbourList.sell_list`` builds the layout with each
+neighbour list (on first use). The two kernels are cached by ``jit.cached_njit``, keyed on
+the source of this file, ``sell_ir`` and ``kernels``.
 """
 import functools
 import types as pytypes
@@ -28,8 +29,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from . import sell_ir
-from .kernels import C3PI, C27PI2, C36PI, FASTMATH, NCHUNK, _chunk_stats, uniform_pair_constants
+from . import kernels, sell_ir
+from .jit import cached_njit
+from .kernels import C3PI, C27PI2, C36PI, FASTMATH, NCHUNK, _chunk_stats
 
 LANES = sell_ir.host_lanes()  # agents per block: one vector register of float64
 WINDOW = 128   # agents sorted by entry count within windows of this many (a multiple of the lanes)
@@ -97,7 +99,7 @@ def _fill(ptr, nbr, bptr, brest, agent, m, lanes, sptr, snbr, srest, with_rest):
 
 
 def sell_layout(ptr, nbr, bptr, brest=None, window=WINDOW, lanes=LANES):
-    """SELL-``lanes`` copy of a tissue neighbour list (``dynamics.NeighbourList``: row i =
+    """SELL-``lanes`` copy of a tissue neighbour list (``nlist.NeighbourList``: row i =
     the bonds of i in bond-CSR order, then its non-bonded entries). ptr (M+1,) int64, nbr
     (E,) int32, bptr (M+1,) int64 the tissue's bond CSR; brest (2K,) float64 mm its rest
     lengths, or None (no srest: the kernel's rest length is then r_i + r_j). Returns a SellList."""
@@ -120,6 +122,18 @@ def sell_layout(ptr, nbr, bptr, brest=None, window=WINDOW, lanes=LANES):
     return SellList(sptr, snbr, srest if with_rest else None, agent, window, lanes)
 
 
+@njit(cache=True, inline="always")
+def uniform_pair_constants(rad, coef, b):
+    """Constants of the uniform-radius kernel: (s0 = 2 r, effective radius r/2, s0^2,
+    Hertz prefactor 8 B / (3 r/2), c_1..c_6 of coefficient row 0), from rad[0] (mm), coef
+    (P,6) MPa and B MPa."""
+    r0 = rad[0]
+    s0 = 2.0 * r0
+    reff0 = 0.5 * r0
+    return (s0, reff0, s0 * s0, 8.0 * b / (3.0 * reff0), coef[0, 0], coef[0, 1], coef[0, 2], coef[0, 3],
+            coef[0, 4], coef[0, 5])
+
+
 _block_forces = sell_ir.block_forces(LANES)
 _block_terms = sell_ir.block_volumetric_terms(LANES)
 
@@ -134,7 +148,7 @@ def _blocks_per_chunk(nblk, window, lanes):
 
 def _forces_sell(pos, rad, sptr, snbr, srest, agent, window, lanes, coef, b, compress, stats, v, mobile, x0, q,
                  ref, out, part):
-    """forces_nl_fast / forces_nl_fast_rest on a SellList: uniform radius, one coefficient
+    """Pair forces (paper eqs. 1 and 2) on a SellList: uniform radius, one coefficient
     set; srest the SellList's srest (each bond's rest length, mode "initial") or the float
     2 r (rest length r_i + r_j, the paper's mode); window and lanes the SellList's (lanes
     must be the kernel's LANES); q (M,10) ``volumetric.agent_terms`` and ref (M,3) the
@@ -144,8 +158,7 @@ def _forces_sell(pos, rad, sptr, snbr, srest, agent, window, lanes, coef, b, com
     the chunk's agents. Per entry (``sell_ir._pair_sums``): j >= 0 a bond, ~j a
     repulsion-only entry (bond term masked off); Hertz repulsion once overlapping, the
     polynomial bond force (eq. 2) in tension (or in compression with ``compress``); the
-    clamps give exactly zero outside their ranges, as in forces_nl_fast. 2D arrays
-    C-contiguous."""
+    clamps give exactly zero outside their ranges. 2D arrays C-contiguous."""
     if lanes != LANES:
         raise ValueError("forces_sell: the layout's lane count differs from the kernel's")
     m = pos.shape[0]
@@ -174,8 +187,8 @@ def _volumetric_terms_sell(pos, ref, sptr, snbr, agent, lanes, kv, span_min, out
 
 
 _KERNEL_OPTIONS = dict(parallel=True, fastmath=FASTMATH, error_model="numpy")
-forces_sell = njit(cache=True, **_KERNEL_OPTIONS)(_forces_sell)
-volumetric_terms_sell = njit(cache=True, **_KERNEL_OPTIONS)(_volumetric_terms_sell)
+forces_sell = cached_njit(_forces_sell, (sell_ir, kernels), **_KERNEL_OPTIONS)
+volumetric_terms_sell = cached_njit(_volumetric_terms_sell, (sell_ir, kernels), **_KERNEL_OPTIONS)
 
 
 @functools.lru_cache(maxsize=None)

@@ -15,17 +15,16 @@ results:
   the 3x3 algebra per lane, all lanes at once).
 
 The physics is written with the small operator wrapper ``_Vec`` below so that it reads
-like the Numba kernels (``kernels.forces_nl_fast``, ``volumetric._terms``); the formulas
-and their order are the same. Floating-point flags are the kernels' own
+like the Numba kernels (``kernels._hertz``, ``kernels.bond_force``, ``volumetric._terms``);
+the formulas are the same, Hertz with the prefactor 8 B / (3 R) folded into a constant. Floating-point flags are the kernels' own
 (``kernels.FASTMATH``: contract, reassoc, arcp, nsz; no nnan/ninf, so NaN and infinity
 propagate to the blow-up check). Each lane sums its own entries in order, so an agent's
 result does not depend on the block it sits in, the window or the thread count (bitwise).
 
 ``host_lanes()`` gives 8 lanes (one 512-bit register) where the compile target has
-AVX-512F, else 4. ``sell`` compiles its kernels (cached by Numba per CPU) for that width;
-``sell.compile_sell_kernels(lanes)`` builds another width (the tests run both).
-Numba checks only sell.py's time stamp for its cached kernels: after editing this file,
-touch sell.py (or delete ab_models/__pycache__) so that they are rebuilt.
+AVX-512F, else 4. ``sell`` compiles its kernels for that width (Numba's disk cache, keyed
+on the text of this file too: ``jit.cached_njit``); ``sell.compile_sell_kernels(lanes)``
+builds another width (the tests run both).
 """
 import llvmlite.binding as llvm
 from llvmlite import ir
@@ -201,8 +200,8 @@ def _pair_sums(kb, pos, snbr, srest, e0, e1, u, x, y, z, cs, vol=None):
     """IR of the entry loop: returns the lanes' force sums (fx, fy, fz) as _Vec. u
     <lanes x i64> the lanes' agents, x, y, z their positions, srest a double* (per-entry
     rest lengths) or None (rest length s0 = 2 r), cs the N_CONSTANTS scalars. Per entry the
-    formulas of kernels.forces_nl_fast. vol None or (ref, q, (X, Y, Z), (q0..q8)): the
-    volumetric term (Q_i + Q_j) D_ij on bond entries (kernels._volumetric_row), ref (M,3)
+    formulas of kernels._hertz and kernels.bond_force. vol None or (ref, q, (X, Y, Z), (q0..q8)): the
+    volumetric term (Q_i + Q_j) D_ij on bond entries (kernels._volumetric_pair), ref (M,3)
     and q (M,10) as double*, the lanes' own values."""
     b = kb.b
     s0, rh, ss0, kh, c0, c1, c2, c3, c4, c5, h1, h2, h3, lo = [kb.vec(c) for c in cs]

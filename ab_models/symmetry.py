@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from itertools import combinations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .errors import ABInputError
 from .tissue import Tissue, make_tissue
@@ -211,7 +212,6 @@ def snap_to_planes(points, planes, band, min_planar=0.0, keep_radius=True):
     keep_radius: a plane y = 0 or z = 0 (through the x axis) is reached by a rotation about
     the x axis, keeping r = hypot(y, z) (so a tube's agents stay inside its wall).
     Returns the new points (M',3) mm (a copy)."""
-    from scipy.spatial import cKDTree
     p = np.array(points, float)
     for a, c in _check_planes(planes):
         near = np.abs(p[:, a] - c) < band

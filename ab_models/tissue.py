@@ -2,10 +2,10 @@
 import math
 from dataclasses import dataclass, field
 
+import h5py
 import numpy as np
 from numba import njit, prange
 
-from ._atomic import atomic_path
 from .bonds import check_positions, check_radii
 from .errors import ABInputError
 from .interactions import HERTZ_RATIO_MAX
@@ -26,6 +26,8 @@ class Tissue:
     * order (M,) int64: tissue agent i is input point order[i] (space-filling-curve sort).
     * images None or an ``ab_models.symmetry.Images``: agents n_real..M-1 are mirror images
       of real agents across symmetry planes (immobile; positions follow their sources).
+    * version: incremented by ``invalidate``; a ``NeighbourList`` built before is rebuilt
+      on its next use.
     """
     positions: np.ndarray
     reference: np.ndarray
@@ -36,9 +38,8 @@ class Tissue:
     bond_nbr: np.ndarray
     bond_rest: np.ndarray
     order: np.ndarray
-    _nlist: object = field(default=None, repr=False, compare=False)
     images: object = field(default=None, repr=False, compare=False)
-    _vol_q: object = field(default=None, repr=False, compare=False)  # work array of ab_models.volumetric
+    version: int = field(default=0, repr=False, compare=False)
 
     @property
     def n_agents(self):
@@ -68,9 +69,9 @@ class Tissue:
         return self.bond_rest[src < self.bond_nbr]
 
     def invalidate(self):
-        """Drop the cached neighbour list and its SELL copy (call after editing positions,
-        bonds or rest lengths by hand)."""
-        self._nlist = None
+        """Mark every neighbour list of this tissue as outdated (call after editing
+        positions, bonds or rest lengths by hand): each is rebuilt on its next use."""
+        self.version += 1
 
 
 @njit(cache=True, inline="always")
@@ -161,24 +162,21 @@ _FIELDS = ("positions", "reference", "radius", "layer", "mobile", "bond_ptr", "b
 
 
 def save_tissue(path, tissue, attrs=None):
-    """Write the tissue to HDF5 (atomically): one dataset per field under /tissue, units
-    in attributes; ``attrs`` extra file attributes (str/number)."""
-    import h5py
-    with atomic_path(path) as tmp:
-        with h5py.File(tmp, "w") as f:
-            g = f.create_group("tissue")
-            for name in _FIELDS:
-                g.create_dataset(name, data=getattr(tissue, name))
-            g.attrs["length_unit"] = "mm"
-            f.attrs["format"] = "ab_models.tissue"
-            f.attrs["version"] = FORMAT_VERSION
-            for k, v in (attrs or {}).items():
-                f.attrs[k] = v
+    """Write the tissue to HDF5 at ``path``: one dataset per field under /tissue, units in
+    attributes; ``attrs`` extra file attributes (str/number)."""
+    with h5py.File(path, "w") as f:
+        g = f.create_group("tissue")
+        for name in _FIELDS:
+            g.create_dataset(name, data=getattr(tissue, name))
+        g.attrs["length_unit"] = "mm"
+        f.attrs["format"] = "ab_models.tissue"
+        f.attrs["version"] = FORMAT_VERSION
+        for k, v in (attrs or {}).items():
+            f.attrs[k] = v
 
 
 def load_tissue(path):
     """Read a tissue written by :func:`save_tissue`."""
-    import h5py
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
@@ -192,10 +190,10 @@ def load_tissue(path):
 
 
 def write_vtp(path, tissue, point_data=None):
-    """Write agents as VTK PolyData (.vtp, atomically) with point data: radius, layer and
+    """Write agents as VTK PolyData (.vtp) to ``path`` with point data: radius, layer and
     every entry of ``point_data`` (name -> (M,) or (M,3) array; (M,3,3) tensors are
     flattened to 9 components)."""
-    import pyvista as pv
+    import pyvista as pv  # optional and slow to import: only for this writer
     m = tissue.n_agents
     poly = pv.PolyData(np.asarray(tissue.positions, np.float64))
     poly.point_data["radius"] = tissue.radius
@@ -207,5 +205,4 @@ def write_vtp(path, tissue, point_data=None):
         if v.dtype == bool:
             v = v.astype(np.uint8)
         poly.point_data[name] = v.reshape(m, -1) if v.ndim > 2 else v
-    with atomic_path(path) as tmp:
-        poly.save(str(tmp))
+    poly.save(str(path))

@@ -78,7 +78,7 @@ def test_volumetric_term_calibrates_linearly_in_pure_shear():
     volumetric term adds almost nothing to sigma_xx - sigma_yy."""
     block = cal.make_block(size=(0.3, 0.16, 0.16), radius=0.015, cutoff=1.5, seed=2, rest_length="initial")
     vol = 0.3 * 0.16 * 0.16 / block.tissue.n_agents
-    kw = dict(rest_length="tissue", bond_compression="odd")
+    kw = dict(rest_length="initial", bond_compression="odd")
     with_k = ForceField([0.2, 0, 0, 0, 0, 0], volume_modulus=1.0, agent_volume=vol, **kw)
     res = cal.run_uniaxial(block, with_k, [1.0, 1.1], tol=1e-4, basis=True, mode="pure_shear")
     assert all(res["converged"])
@@ -91,7 +91,7 @@ def test_bonds_resisting_compression_calibrate_linearly():
     """With bond_compression "odd" the block's reaction is still linear in c_k (one NNLS
     solve per fit), and the stress-free block (rest length "initial") starts unloaded."""
     block = cal.make_block(size=(0.3, 0.16, 0.16), radius=0.015, cutoff=1.5, seed=2, rest_length="initial")
-    field = ForceField([0.2, 0, 0, 0, 0, 50.0], rest_length="tissue", bond_compression="odd")
+    field = ForceField([0.2, 0, 0, 0, 0, 50.0], rest_length="initial", bond_compression="odd")
     res = cal.run_uniaxial(block, field, [1.0, 1.1], tol=1e-4, basis=True, mode="plane_strain")
     assert all(res["converged"])
     s = np.array(res["stress_mpa"])

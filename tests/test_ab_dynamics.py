@@ -34,17 +34,49 @@ def test_checkpoint_resume(tmp_path):
     field = ab.ForceField(MEDIA)
     ck = tmp_path / "eq.h5"
     t = random_block()
-    r1 = ab.equilibrate(t, field, max_iterations=60, checkpoint=ck, checkpoint_every=25)
+    r1 = ab.equilibrate(t, field, max_iterations=60, checkpoint=ab.checkpoint_writer(ck, t, field),
+                        checkpoint_every=25)
     assert not r1.converged and r1.iterations == 60 and ck.exists()
     t2 = random_block()  # fresh tissue, same reference state: resumes from the file
-    r2 = ab.equilibrate(t2, field, max_iterations=20000, checkpoint=ck, checkpoint_every=25)
+    state = ab.load_checkpoint(ck, t2, field)
+    assert state.iteration == 60 and np.array_equal(t2.positions, t.positions)
+    r2 = ab.equilibrate(t2, field, max_iterations=20000, state=state)
     assert r2.resumed_from == 60 and r2.converged and r2.iterations > 60
     t3 = random_block()
     r3 = ab.equilibrate(t3, field, max_iterations=20000)
     assert r3.converged
     other = random_block(seed=9)
     with pytest.raises(ab.ABInputError, match="checkpoint"):
+        ab.load_checkpoint(ck, other, field)
+    with pytest.raises(ab.ABInputError, match="checkpoint_writer"):
         ab.equilibrate(other, field, checkpoint=ck)
+
+
+def test_checkpoint_callable_is_called_every_n_iterations_and_at_the_end():
+    t = random_block()
+    seen = []
+    ab.equilibrate(t, ab.ForceField(MEDIA), max_iterations=60, checkpoint_every=25,
+                   checkpoint=lambda tissue, state, it: seen.append((tissue is t, it, state.iteration)))
+    assert seen == [(True, 25, 25), (True, 50, 50), (True, 60, 60)]
+
+
+def test_fire_steps_by_hand_equal_equilibrate():
+    """equilibrate is a loop around fire_init / evaluate_forces / fire_step: the same steps
+    written out by hand give bit-identical positions."""
+    field = ab.ForceField(MEDIA)
+    t, t2 = random_block(), random_block()
+    rep = ab.equilibrate(t, field, tol=1e-12, max_iterations=40)
+    state = ab.fire_init(t2, field)
+    nl = ab.NeighbourList(t2)
+    f = np.empty_like(t2.positions)
+    dmax = 0.05 * R
+    for _ in range(40):
+        stats = ab.evaluate_forces(t2, field, nl, f, state.velocity, t2.mobile)
+        if not stats.max_disp_sq <= nl.limit2():
+            nl.rebuild(t2)
+            stats = ab.evaluate_forces(t2, field, nl, f, state.velocity, t2.mobile)
+        ab.fire_step(state, t2.positions, f, stats, t2.mobile, dmax)
+    assert rep.iterations == 40 and np.array_equal(t.positions, t2.positions)
 
 
 def test_follow_trajectory_translation_and_fixed_agents():
@@ -72,29 +104,44 @@ def test_follow_trajectory_skin_check_relative_to_prescribed_motion():
     """The neighbour list is carried along with the prescribed increment: a large rigid
     translation or a smooth stretch triggers no rebuild, yet the forces equal those from a
     freshly built list; a strain larger than the skin allows forces a rebuild."""
-    from ab_models.dynamics import neighbour_list
     field = ab.ForceField(MEDIA)
     t = random_block()
-    ab.equilibrate(t, field)
-    builds = neighbour_list(t).builds
+    nl = ab.NeighbourList(t)
+    ab.equilibrate(t, field, nlist=nl)
+    builds = nl.builds
     inc = np.tile([0.3, -0.2, 0.1], (t.n_agents, 1))  # 20 radii: the absolute check would rebuild each substep
-    ab.follow_trajectory(t, field, inc, substeps=4, relax_iterations=5)
-    assert t._nlist.builds == builds
+    ab.follow_trajectory(t, field, inc, substeps=4, relax_iterations=5, nlist=nl)
+    assert nl.builds == builds
     x = t.positions - t.positions.mean(0)
-    ab.follow_trajectory(t, field, 0.02 * x * [1.0, -0.5, -0.5], substeps=4, relax_iterations=10)
-    assert t._nlist.builds == builds
-    f = ab.tissue_forces(t, field)
-    t2 = ab.Tissue(**{k: getattr(t, k).copy() for k in ("positions", "reference", "radius", "layer", "mobile",
-                                                          "bond_ptr", "bond_nbr", "bond_rest", "order")})
-    assert np.allclose(f, ab.tissue_forces(t2, field), rtol=0, atol=1e-12 * np.abs(f).max())
+    ab.follow_trajectory(t, field, 0.02 * x * [1.0, -0.5, -0.5], substeps=4, relax_iterations=10, nlist=nl)
+    assert nl.builds == builds
+    f = ab.tissue_forces(t, field, nlist=nl)
+    assert nl.builds == builds
+    assert np.allclose(f, ab.tissue_forces(t, field), rtol=0, atol=1e-12 * np.abs(f).max())  # a new list
     x = t.positions - t.positions.mean(0)
-    ab.follow_trajectory(t, field, 0.5 * x * [1.0, -0.5, -0.5], substeps=2, relax_iterations=3)
-    assert t._nlist.builds > builds
+    ab.follow_trajectory(t, field, 0.5 * x * [1.0, -0.5, -0.5], substeps=2, relax_iterations=3, nlist=nl)
+    assert nl.builds > builds
     # and after that the list is again complete
-    f = ab.tissue_forces(t, field)
-    t2.positions[...] = t.positions
-    t2.invalidate()
-    assert np.allclose(f, ab.tissue_forces(t2, field), rtol=0, atol=1e-12 * np.abs(f).max())
+    f = ab.tissue_forces(t, field, nlist=nl)
+    assert np.allclose(f, ab.tissue_forces(t, field), rtol=0, atol=1e-12 * np.abs(f).max())
+
+
+def test_neighbour_list_follows_invalidate_and_rejects_other_objects():
+    field = ab.ForceField(MEDIA)
+    t = random_block()
+    nl = ab.NeighbourList(t, skin=0.5 * R)
+    assert nl.skin == 0.5 * R and nl.builds == 1 and not nl.update(t)
+    t.invalidate()
+    assert nl.update(t) and nl.builds == 2
+    other = random_block(seed=4)
+    ab.tissue_forces(other, field, nlist=nl)  # another tissue: rebuilt for it
+    assert nl.builds == 3 and nl.matches(other) and not nl.matches(t)
+    rep = ab.equilibrate(t, field, max_iterations=3, nlist=nl)
+    assert rep.neighbour_rebuilds == 1 and nl.builds == 4
+    with pytest.raises(ab.ABInputError, match="NeighbourList"):
+        ab.tissue_forces(t, field, nlist="list")
+    with pytest.raises(ab.ABInputError, match="skin"):
+        ab.NeighbourList(t, skin=0.0)
 
 
 def lattice(n, a):

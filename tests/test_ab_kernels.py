@@ -64,10 +64,19 @@ def test_force_is_minus_energy_gradient():
     assert checked > 10
 
 
-def test_newton_third_law_and_thread_determinism():
+@pytest.mark.parametrize("volumetric", [False, True])
+def test_newton_third_law_and_thread_determinism(volumetric):
+    """Both tissue force kernels (unequal radii: the general CSR kernel), with and without
+    the volumetric term: the same forces bit for bit on one thread and on all, and zero
+    net force."""
     p, r = cluster(n=2000, box=0.25, spread=0.2)
-    t = ab.make_tissue(p, r, cutoff=1.3)
-    field = ab.ForceField(MEDIA)
+    rest = "initial" if volumetric else "contact"
+    t = ab.make_tissue(p, r, cutoff=1.3, rest_length=rest)
+    if volumetric:
+        t.positions[:] = t.reference * [1.03, 0.99, 1.0] + np.random.default_rng(1).uniform(-0.003, 0.003, p.shape)
+        t.invalidate()
+    field = ab.ForceField(MEDIA, rest_length=rest, bond_compression="odd" if volumetric else "none",
+                          volume_modulus=0.4 if volumetric else 0.0, agent_volume=3e-5 if volumetric else None)
     nt = numba.get_num_threads()
     numba.set_num_threads(1)
     f1 = ab.tissue_forces(t, field).copy()
@@ -99,9 +108,14 @@ def test_initial_rest_length_gives_bond_free_start():
     b = t.bonds()
     d = np.linalg.norm(t.positions[b[:, 0]] - t.positions[b[:, 1]], axis=1)
     assert np.allclose(t.bond_rest_pairs(), d)
-    f_tissue = ab.tissue_forces(t, ab.ForceField(MEDIA, rest_length="tissue"))
+    f_tissue = ab.tissue_forces(t, ab.ForceField(MEDIA, rest_length="initial"))
     f_rep = ref.interaction_forces_np(t.positions, t.radius, np.zeros((0, 2), int), MEDIA)
     assert np.abs(f_tissue - f_rep).max() <= 1e-12 * np.abs(f_rep).max()
+
+
+def test_rest_length_tissue_names_initial():
+    with pytest.raises(ab.ABInputError, match="'initial'"):
+        ab.ForceField(MEDIA, rest_length="tissue")
 
 
 def test_characteristic_force_is_isr3d_definition():
@@ -162,51 +176,43 @@ def test_bond_compression_rejects_unknown_mode():
 
 
 def _uniform_tissue(n=3000, box=0.3, seed=7):
-    """Poisson-disc block with one radius (the paper case: forces_nl_fast), squeezed by 8 %
-    so that bonds stretch nowhere but many pairs overlap, then randomly perturbed so that
-    some bonds stretch too."""
+    """Poisson-disc block with one radius, squeezed by 8 % so that bonds stretch nowhere but
+    many pairs overlap, then randomly perturbed so that some bonds stretch too."""
     p = ab.seed_poisson_disc(None, [0, 0, 0], [box] * 3, 1.73 * 0.015, seed=seed)
     p = 0.92 * p + np.random.default_rng(seed).normal(0, 0.002, p.shape)
     return ab.make_tissue(p, 0.015, cutoff=1.5)
 
 
-def test_fast_and_half_kernels_match_reference_and_are_thread_independent():
-    from ab_models import kernels
-    from ab_models.dynamics import neighbour_list
-    from ab_models.neighbours import split_neighbour_list
+def test_general_kernel_on_one_radius_matches_reference_sell_and_threads():
+    """Two layers with equal coefficients send a one-radius tissue to the general CSR
+    kernel (kernels.forces_nl, uniform branch); one layer to the SELL kernel. Both match the
+    NumPy reference; the general kernel's forces and integrator sums are bitwise the same on
+    one thread and on all, and its sums agree with the SELL kernel's."""
     t = _uniform_tissue()
-    field = ab.ForceField(MEDIA)
     f0 = ref.interaction_forces_np(t.positions, t.radius, t.bonds(), MEDIA)
-    nl = neighbour_list(t)
-    assert nl.uniform and field.contact_rest
-    hptr, hmid, hnbr = split_neighbour_list(nl.ptr, nl.nbr, t.bond_ptr, kernels.NCHUNK)
-    assert hptr[-1] < nl.n_entries  # pairs inside a block stored once (64 blocks of ~20 agents here)
     m = t.n_agents
     v = np.random.default_rng(0).normal(0, 1, (m, 3))
     mob = np.ascontiguousarray(t.mobile)
-    nt = numba.get_num_threads()
+    nl = ab.NeighbourList(t)
+    layered = t.layer.copy()
+    layered[: m // 2] = 1
     res = {}
-    for threads in (1, nt):
+    nt = numba.get_num_threads()
+    for threads in sorted({1, nt}):
         numba.set_num_threads(threads)
         try:
-            full = ab.tissue_forces(t, field).copy()
-            half = np.empty((m, 3))
-            part_f = np.zeros((kernels.NCHUNK, 6))
-            part_h = np.zeros((kernels.NCHUNK, 6))
-            kernels.forces_nl_fast(t.positions, t.radius, nl.ptr, nl.nbr, t.bond_ptr, t.bond_rest, t.layer,
-                                   field.pair_table(1), 1, field.B, True, False, False, np.zeros((1, 10)), t.reference, True,
-                                   True, v, mob, nl.x0,
-                                   np.empty((m, 3)),
-                                   part_f)
-            kernels.forces_half_fast(t.positions, t.radius, hptr, hmid, hnbr, field.pair_table(1), field.B, True, v,
-                                     mob, nl.x0, half, part_h)
+            t.layer[:] = layered
+            nl.rebuild(t)
+            f = np.empty((m, 3))
+            st = ab.evaluate_forces(t, ab.ForceField(np.array([MEDIA, MEDIA])), nl, f, v, mob)
         finally:
             numba.set_num_threads(nt)
-        res[threads] = (full, half, part_f.copy(), part_h.copy())
-        for f in (full, half):
-            assert np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
-        sf, sh = kernels.reduce_parts(part_f), kernels.reduce_parts(part_h)
-        assert np.allclose(sf, sh, rtol=1e-12, atol=0)
-    for k in range(4):
-        assert np.array_equal(res[1][k], res[nt][k])
-    assert np.abs(res[1][1].sum(axis=0)).max() <= 1e-13 * np.abs(f0).max() * np.sqrt(m)
+            t.layer[:] = 0
+        res[threads] = (f, st)
+        assert np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
+    assert np.array_equal(res[1][0], res[nt][0]) and res[1][1] == res[nt][1]
+    nl.rebuild(t)
+    f_sell = np.empty((m, 3))
+    st_sell = ab.evaluate_forces(t, ab.ForceField(MEDIA), nl, f_sell, v, mob)
+    assert set(nl._sell) == {False} and np.abs(f_sell - f0).max() <= 1e-12 * np.abs(f0).max()
+    assert np.allclose(st_sell, res[1][1], rtol=1e-12, atol=0)

@@ -1,8 +1,8 @@
 """SELL neighbour-list copy and its kernel (ab_models.sell, sell_ir): layout invariants, forces
 against the NumPy reference in both rest-length modes and with compressed bonds, at the
 host's lane width and the other one, bitwise independence of the thread count and of the
-block layout, integrator sums, the routing in ab_models.dynamics and a new layout with a
-rebuilt list."""
+block layout, integrator sums, the routing of ab_models.evaluate_forces and a new layout
+with a rebuilt list."""
 import os
 import pathlib
 import subprocess
@@ -15,7 +15,6 @@ import pytest
 import ab_models as ab
 from ab_models import kernels, sell
 from ab_models import reference as ref
-from ab_models.dynamics import neighbour_list
 
 MEDIA = np.array([0.05, 0, 0, 0, 0, 180.0])
 
@@ -54,12 +53,12 @@ def _decode(sl, m):
 @pytest.mark.parametrize("lanes", [4, 8])
 def test_layout_holds_every_row_in_order(lanes):
     t = _tissue()
-    nl = neighbour_list(t)
+    nl = ab.NeighbourList(t)
     m = t.n_agents
     sl = sell.sell_layout(nl.ptr, nl.nbr, t.bond_ptr, t.bond_rest, lanes=lanes)
     assert sl.lanes == lanes and len(sl.agent) % lanes == 0 and np.all(sl.sptr % lanes == 0)
     assert sorted(sl.agent[:m]) == list(range(m))                      # every agent in exactly one lane
-    assert np.sum(nl.n_contact) > 0 and sl.n_entries < 1.1 * nl.n_entries     # repulsion-only entries; little padding
+    assert nl.n_entries > t.bond_ptr[-1] and sl.n_entries < 1.1 * nl.n_entries     # repulsion-only entries; little padding
     assert np.all(sl.agent // sell.WINDOW == np.minimum(np.arange(len(sl.agent)), m - 1) // sell.WINDOW)
     rows = _decode(sl, m)
     for i in range(m):
@@ -80,10 +79,11 @@ def test_layout_holds_every_row_in_order(lanes):
 @pytest.mark.parametrize("compression", ["none", "odd"])
 def test_forces_match_reference(rest_length, compression):
     t = _tissue(rest_length)
-    field = ab.ForceField(MEDIA, rest_length="contact" if rest_length == "contact" else "tissue",
+    field = ab.ForceField(MEDIA, rest_length=rest_length,
                           bond_compression=compression)
-    f = ab.tissue_forces(t, field)
-    assert set(t._nlist._sell) == {rest_length == "initial"}             # routed to the SELL kernel
+    nl = ab.NeighbourList(t)
+    f = ab.tissue_forces(t, field, nlist=nl)
+    assert set(nl._sell) == {rest_length == "initial"}                 # routed to the SELL kernel
     rest = None if rest_length == "contact" else t.bond_rest_pairs()
     f0 = ref.interaction_forces_np(t.positions, t.radius, t.bonds(), MEDIA, rest_length=rest,
                                    compress=compression == "odd")
@@ -92,6 +92,7 @@ def test_forces_match_reference(rest_length, compression):
 
 
 def _run(t, sl, field, v, threads, kernel=sell.forces_sell, rest=None, compress=False):
+    """The SELL kernel with the integrator sums on ``threads`` threads: (forces, chunk sums)."""
     m = t.n_agents
     out = np.empty((m, 3))
     part = np.zeros((kernels.NCHUNK, 6))
@@ -100,16 +101,16 @@ def _run(t, sl, field, v, threads, kernel=sell.forces_sell, rest=None, compress=
     try:
         kernel(t.positions, t.radius, sl.sptr, sl.snbr, 2 * float(t.radius[0]) if rest is None else rest, sl.agent,
                sl.window, sl.lanes, field.pair_table(1), field.B, compress, True, v, np.ascontiguousarray(t.mobile),
-               t._nlist.x0, None, None, out, part)
+               t.reference, None, None, out, part)
     finally:
         numba.set_num_threads(nt)
     return out, part
 
 
-def test_bitwise_independent_of_threads_and_layout_and_sums_match_csr_kernel():
+def test_bitwise_independent_of_threads_and_layout_and_sums_match_general_kernel():
     t = _tissue()
     field = ab.ForceField(MEDIA)
-    nl = neighbour_list(t)
+    nl = ab.NeighbourList(t)
     m = t.n_agents
     v = np.random.default_rng(0).normal(0, 1, (m, 3))
     nt = numba.get_num_threads()
@@ -125,9 +126,9 @@ def test_bitwise_independent_of_threads_and_layout_and_sums_match_csr_kernel():
         assert np.array_equal(f, f_ref)
     out = np.empty((m, 3))
     part = np.zeros((kernels.NCHUNK, 6))
-    kernels.forces_nl_fast(t.positions, t.radius, nl.ptr, nl.nbr, t.bond_ptr, t.bond_rest, t.layer, field.pair_table(1),
-                           1, field.B, True, False, False, np.zeros((1, 10)), t.reference, True, True, v,
-                           np.ascontiguousarray(t.mobile), nl.x0, out, part)
+    kernels.forces_nl(t.positions, t.radius, nl.ptr, nl.nbr, t.bond_ptr, t.bond_rest, t.layer, field.pair_table(1),
+                      1, field.B, True, False, False, np.zeros((1, 10)), t.reference, True, True, v,
+                      np.ascontiguousarray(t.mobile), t.reference, out, part)
     assert np.abs(out - f_ref).max() <= 1e-13 * np.abs(out).max()
     s_csr, s_sell = kernels.reduce_parts(part), kernels.reduce_parts(res[sell.WINDOW, 1][1])
     assert np.allclose(s_sell, s_csr, rtol=1e-12, atol=0)
@@ -139,9 +140,9 @@ def test_other_lane_width_matches_reference_and_host_width(rest_length):
     the same forces as the host width, to 1e-12 of the NumPy reference, with compression."""
     other = 4 if sell.LANES == 8 else 8
     t = _tissue(rest_length)
-    field = ab.ForceField(MEDIA, rest_length="contact" if rest_length == "contact" else "tissue",
+    field = ab.ForceField(MEDIA, rest_length=rest_length,
                           bond_compression="odd")
-    nl = neighbour_list(t)
+    nl = ab.NeighbourList(t)
     v = np.random.default_rng(1).normal(0, 1, (t.n_agents, 3))
     brest = t.bond_rest if rest_length == "initial" else None
     got = {}
@@ -163,7 +164,7 @@ def test_padding_lanes_of_the_last_block_store_nothing(lanes):
     be the real lane's, not the padding lane's zero."""
     t = _tissue(isolated=False)
     field = ab.ForceField(MEDIA)
-    nl = neighbour_list(t)
+    nl = ab.NeighbourList(t)
     sl = sell.sell_layout(nl.ptr, nl.nbr, t.bond_ptr, lanes=lanes)
     last = int(sl.agent[-1])
     assert t.n_agents % lanes and np.all(sl.agent[t.n_agents:] == last)
@@ -183,12 +184,12 @@ def test_volumetric_term_on_both_lane_widths(rest_length):
     from ab_models import volumetric
     k_mod, v_agent = 0.4, 3.0e-5
     t = _tissue(rest_length)
-    field = ab.ForceField(MEDIA, rest_length="contact" if rest_length == "contact" else "tissue",
+    field = ab.ForceField(MEDIA, rest_length=rest_length,
                           bond_compression="odd", volume_modulus=k_mod, agent_volume=v_agent)
     t.positions[:] = t.reference @ np.array([[1.04, 0.02, 0.0], [0.0, 0.99, 0.01], [0.0, 0.0, 1.01]]).T
     t.positions[:] += np.random.default_rng(5).normal(0, 0.001, t.positions.shape)
     t.invalidate()
-    nl = neighbour_list(t)
+    nl = ab.NeighbourList(t)
     q0 = volumetric.agent_terms(t.positions, t.reference, t.bond_ptr, t.bond_nbr, k_mod, v_agent)
     zero = ~np.any(q0 != 0, axis=1)
     assert 0 < zero.sum() < 0.2 * t.n_agents             # the isolated agent and a few poorly spanned ones
@@ -211,8 +212,8 @@ def test_volumetric_term_on_both_lane_widths(rest_length):
                sl.agent, sl.window, sl.lanes, field.pair_table(1), field.B, True, False, np.zeros_like(out), t.mobile, nl.x0, q,
                t.reference, out, np.zeros((kernels.NCHUNK, 6)))
         assert np.abs(out - f0).max() <= 1e-12 * np.abs(f0).max()
-    f = ab.tissue_forces(t, field)
-    assert t._nlist._sell and np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
+    f = ab.tissue_forces(t, field, nlist=nl)
+    assert nl._sell and np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
 
 
 def test_non_contiguous_arrays_take_the_sell_path_through_copies():
@@ -229,11 +230,12 @@ def test_non_contiguous_arrays_take_the_sell_path_through_copies():
 def test_rebuilt_list_gets_a_new_layout():
     t = _tissue()
     field = ab.ForceField(MEDIA)
-    ab.tissue_forces(t, field)
-    old = t._nlist
+    nl = ab.NeighbourList(t)
+    ab.tissue_forces(t, field, nlist=nl)
+    old = nl._sell[False]
     t.positions[:] *= 1.02  # moves the outer agents by more than skin / 2
-    f = ab.tissue_forces(t, field)
-    assert t._nlist is not old and t._nlist._sell[False] is not old._sell[False]
+    f = ab.tissue_forces(t, field, nlist=nl)
+    assert nl.builds == 2 and nl._sell[False] is not old
     f0 = ref.interaction_forces_np(t.positions, t.radius, t.bonds(), MEDIA)
     assert np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
 
@@ -262,7 +264,7 @@ def test_avx2_target_runs_four_lanes_and_matches_reference(tmp_path):
     in a fresh process with its own Numba cache): 4 lanes, 256-bit code only, forces within
     1e-12 of the NumPy reference."""
     t = _tissue()
-    nl = neighbour_list(t)
+    nl = ab.NeighbourList(t)
     field = ab.ForceField(MEDIA)
     f0 = ref.interaction_forces_np(t.positions, t.radius, t.bonds(), MEDIA)
     np.savez(tmp_path / "case.npz", pos=t.positions, rad=t.radius, ptr=nl.ptr, nbr=nl.nbr, bptr=t.bond_ptr,

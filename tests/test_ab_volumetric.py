@@ -1,14 +1,14 @@
 """The volumetric many-body term (ab_models.volumetric): Numba kernels against the NumPy
-reference, force = -dU/dx, Newton's third law, no torque, thread determinism, the exact
+reference, force = -dU/dx, no torque, the exact
 bulk stress of a homogeneous dilatation, nothing at all for a finite isochoric deformation,
 images, and input checks."""
-import numba
 import numpy as np
 import pytest
 
 import ab_models as ab
 from ab_models import reference as ref
 from ab_models import volumetric as vm
+from ab_models.forces import volumetric_terms
 from ab_models.symmetry import make_mirrored_tissue
 
 COEF = np.array([0.2, 0.5, 0, 3.0, 0, 180.0])
@@ -95,20 +95,15 @@ def test_force_is_minus_energy_gradient():
             assert abs(-gv - fv[i, a]) <= 1e-6 * np.abs(fv).max()
 
 
-def test_newton_third_law_and_thread_determinism():
+def test_volumetric_forces_exert_no_torque():
+    """U is rotation invariant: the volumetric forces carry no net torque (thread
+    determinism and zero net force: test_ab_kernels)."""
     p, r = cluster(n=2000, box=0.25, spread=0.2)
     t = ab.make_tissue(p, r, cutoff=1.3, rest_length="initial")
     t.positions[:] = deformed(t.reference)
     t.invalidate()
     field = ab.ForceField(COEF, rest_length="initial", bond_compression="odd", volume_modulus=K, agent_volume=V)
-    nt = numba.get_num_threads()
-    numba.set_num_threads(1)
-    f1 = ab.tissue_forces(t, field).copy()
-    numba.set_num_threads(nt)
-    f2 = ab.tissue_forces(t, field)
-    assert np.array_equal(f1, f2)
-    assert np.abs(f1.sum(axis=0)).max() <= 1e-13 * np.abs(f1).max() * np.sqrt(len(p))
-    # angular momentum: no net torque of the volumetric forces (U is rotation invariant)
+    f1 = ab.tissue_forces(t, field)
     f0 = ab.tissue_forces(t, ab.ForceField(COEF, rest_length="initial", bond_compression="odd"))
     torque = np.cross(t.positions, f1 - f0).sum(axis=0)
     assert np.abs(torque).max() <= 1e-11 * np.abs(f1 - f0).max() * np.sqrt(len(p)) * 0.25
@@ -163,8 +158,7 @@ def test_images_take_their_sources_coefficients():
     m.images.apply(m.positions)
     m.invalidate()
     field = ab.ForceField(COEF, rest_length="initial", bond_compression="odd", volume_modulus=K, agent_volume=V)
-    from ab_models.dynamics import volumetric_terms
-    q = volumetric_terms(m, field)
+    q = volumetric_terms(m, field, ab.NeighbourList(m))
     im = m.images
     sg = im.sign
     mirrored = (q[im.src, :9].reshape(-1, 3, 3) * sg[:, :, None] * sg[:, None, :]).reshape(-1, 9)

@@ -1,4 +1,4 @@
-"""Extremes of the agent model (issue 5, item 2): bond strain far beyond 1, overlap near full
+"""Extremes of the agent model: bond strain far beyond 1, overlap near full
 (d → 0, d = 1e-9 R, d = 0), the pole of the Hertz formula at a = 3πR/4, tiny and huge
 integrator steps, NaN inputs, and an unloaded equilibrated tissue (zero virial).
 

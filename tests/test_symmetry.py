@@ -43,7 +43,7 @@ def _check_images(t):
 
 
 def _field():
-    return ab_models.ForceField(np.array([0.1, 0.0, 0.0, 0.0, 0.0, 50.0]), B=0.2, rest_length="tissue")
+    return ab_models.ForceField(np.array([0.1, 0.0, 0.0, 0.0, 0.0, 50.0]), B=0.2, rest_length="initial")
 
 
 def test_layout_of_a_mirrored_tissue():
