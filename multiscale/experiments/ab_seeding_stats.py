@@ -16,7 +16,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 import ab_models as ab
-from ab_models._atomic import write_text_atomic
+from coupling import locate
+from coupling.meshes import paper_tube_mesh
+from multiscale.atomic import write_text
 
 L, RI, RO, R = 4.5, 1.26, 2.32, 0.015
 PAPER_AGENTS = 1767269
@@ -97,11 +99,15 @@ def largest_gap(p, lo, hi, inside, n=200000, seed=0):
     return float(d.max()), float(np.quantile(d, 0.999))
 
 
-def main():
-    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    res = {"machine": {"nproc": os.cpu_count(), "numba_threads": numba.get_num_threads(), "commit": head},
-           "vessel": {"length_mm": L, "inner_radius_mm": RI, "outer_radius_mm": RO, "agent_radius_mm": R,
-                      "paper_agents": PAPER_AGENTS}}
+def _wall_gap(p):
+    """Largest gap (max, 99.9 %) in the wall's interior, x in [0.5, 4.0], clear of both surfaces."""
+    return largest_gap(p, [0.5, -RO, -RO], [4.0, RO, RO],
+                       lambda q: tube_inside(q) & (np.hypot(q[:, 1], q[:, 2]) > RI + 0.05)
+                       & (np.hypot(q[:, 1], q[:, 2]) < RO - 0.05))
+
+
+def global_seeding():
+    """Statistics of the global Poisson-disc seeding at three minimum distances."""
     glob = {}
     for factor in (1.70, ab.seeding.PAPER_DISTANCE_FACTOR, 1.76):
         d = factor * R
@@ -111,17 +117,16 @@ def main():
         s = stats(p, d)
         s.update({"min_distance_mm": d, "min_distance_over_radius": factor, "seed_s": dt})
         if factor == ab.seeding.PAPER_DISTANCE_FACTOR:
-            s["largest_gap_mm (max, 99.9%)"] = largest_gap(p, [0.5, -RO, -RO], [4.0, RO, RO],
-                                                           lambda q: tube_inside(q) & (np.hypot(q[:, 1], q[:, 2]) > RI + 0.05)
-                                                           & (np.hypot(q[:, 1], q[:, 2]) < RO - 0.05))
+            s["largest_gap_mm (max, 99.9%)"] = _wall_gap(p)
         glob[f"{factor:.2f}"] = s
         print("global", factor, s)
-    res["global"] = glob
+    return glob
 
-    # per-cell seeding (paper): 8 x 64 x 36 hexes, owner = coupling.locate (the coupling's
-    # own point location); 1.73 r (the global factor) and the per-cell default 1.79 r
-    from coupling import locate
-    from coupling.meshes import paper_tube_mesh
+
+def per_cell_seeding(res):
+    """Per-cell seeding (paper): 8 x 64 x 36 hexes, owner = coupling.locate (the coupling's own
+    point location); counts at 1.73 r (the global factor), 1.80 r and the per-cell default
+    1.79 r into res, and the statistics of the default. Returns (points, cell, min distance)."""
     nodes, cells = paper_tube_mesh()
     lo = nodes[cells].min(axis=1)
     hi = nodes[cells].max(axis=1)
@@ -146,19 +151,40 @@ def main():
     s = stats(p, d)
     s.update({"min_distance_mm": d, "min_distance_over_radius": d / R, "cells": len(cells), "seed_s": dt,
               "agents_per_s": len(p) / dt, "owner": "coupling.locate on coupling.meshes.paper_tube_mesh"})
-    tree = cKDTree(p)
-    pairs = tree.query_pairs(d, output_type="ndarray")
-    cross = cell[pairs[:, 0]] != cell[pairs[:, 1]]
+    pairs = cKDTree(p).query_pairs(d, output_type="ndarray")
     s["pairs_closer_than_min_distance"] = int(len(pairs))
-    s["of_which_across_cell_interfaces"] = int(cross.sum())
-    s["largest_gap_mm (max, 99.9%)"] = largest_gap(p, [0.5, -RO, -RO], [4.0, RO, RO],
-                                                   lambda q: tube_inside(q) & (np.hypot(q[:, 1], q[:, 2]) > RI + 0.05)
-                                                   & (np.hypot(q[:, 1], q[:, 2]) < RO - 0.05))
+    s["of_which_across_cell_interfaces"] = int((cell[pairs[:, 0]] != cell[pairs[:, 1]]).sum())
+    s["largest_gap_mm (max, 99.9%)"] = _wall_gap(p)
     res["per_cell"] = s
     print("per cell", s)
+    return p, cell, d
 
-    # equilibrate a chunk of the per-cell wall: x in [1.5, 2.5], theta in [0, 0.6] rad;
-    # agents within 3r of the chunk's cut faces fixed (they stand for the surrounding wall)
+
+def chunk_stats(pos, inner, qc, d):
+    """Nearest-neighbour, overlap, interface and gap statistics of the chunk's interior
+    agents (inner (M,) bool; qc (M,) their FE cells; d the minimum distance, mm)."""
+    tr = cKDTree(pos)
+    nn, _ = tr.query(pos[inner], k=2)
+    nn = nn[:, 1]
+    pr = tr.query_pairs(d, output_type="ndarray")
+    pr = pr[inner[pr[:, 0]] & inner[pr[:, 1]]]
+    lo_, hi_ = pos[inner].min(0), pos[inner].max(0)
+    probe = np.random.default_rng(1).uniform(lo_, hi_, (100000, 3))
+    probe = probe[tube_inside(probe)]
+    dd, idx = tr.query(probe)
+    probe_ok = inner[idx]
+    return {"min_nearest_mm": float(nn.min()), "mean_nearest_mm": float(nn.mean()),
+            "fraction_nearest_below_min_distance": float(np.mean(nn < d)),
+            "fraction_overlapping (nearest < 2r)": float(np.mean(nn < 2 * R)),
+            "pairs_below_min_distance_per_agent": float(len(pr) / inner.sum()),
+            "across_interfaces_per_agent": float(np.sum(qc[pr[:, 0]] != qc[pr[:, 1]]) / inner.sum()),
+            "largest_gap_mm": float(dd[probe_ok].max()),
+            "gap_99.9pct_mm": float(np.quantile(dd[probe_ok], 0.999))}
+
+
+def chunk_equilibration(p, cell, d):
+    """Equilibrate a chunk of the per-cell wall: x in [1.5, 2.5], theta in [0, 0.6] rad;
+    agents within 3r of the chunk's cut faces fixed (they stand for the surrounding wall)."""
     th = np.arctan2(p[:, 2], p[:, 1])
     sel = (p[:, 0] > 1.5) & (p[:, 0] < 2.5) & (th > 0) & (th < 0.6)
     q, qc = p[sel], cell[sel]
@@ -169,38 +195,25 @@ def main():
     edge = (x < 1.5 + 3 * R) | (x > 2.5 - 3 * R) | (thq * rq < 3 * R) | ((0.6 - thq) * rq < 3 * R)
     tis.mobile[edge] = False
     inner = ~edge & (x > 1.5 + 8 * R) & (x < 2.5 - 8 * R) & (thq * rq > 8 * R) & ((0.6 - thq) * rq > 8 * R)
-
-    def chunk_stats(pos):
-        tr = cKDTree(pos)
-        nn, _ = tr.query(pos[inner], k=2)
-        nn = nn[:, 1]
-        pr = tr.query_pairs(d, output_type="ndarray")
-        keep = inner[pr[:, 0]] & inner[pr[:, 1]]
-        pr = pr[keep]
-        lo_, hi_ = pos[inner].min(0), pos[inner].max(0)
-        probe = np.random.default_rng(1).uniform(lo_, hi_, (100000, 3))
-        probe = probe[tube_inside(probe)]
-        dd, idx = tr.query(probe)
-        probe_ok = inner[idx]
-        return {"min_nearest_mm": float(nn.min()), "mean_nearest_mm": float(nn.mean()),
-                "fraction_nearest_below_min_distance": float(np.mean(nn < d)),
-                "fraction_overlapping (nearest < 2r)": float(np.mean(nn < 2 * R)),
-                "pairs_below_min_distance_per_agent": float(len(pr) / inner.sum()),
-                "across_interfaces_per_agent": float(np.sum(qc[pr[:, 0]] != qc[pr[:, 1]]) / inner.sum()),
-                "largest_gap_mm": float(dd[probe_ok].max()),
-                "gap_99.9pct_mm": float(np.quantile(dd[probe_ok], 0.999))}
-
-    before = chunk_stats(tis.positions)
+    before = chunk_stats(tis.positions, inner, qc, d)
     field = ab.ForceField([0.05, 0, 0, 0, 0, 180.0])
     rep = ab.equilibrate(tis, field, tol=1e-3, max_iterations=20000)
-    after = chunk_stats(tis.positions)
-    res["per_cell_chunk_equilibration"] = {"agents": tis.n_agents, "fixed_edge_agents": int(edge.sum()),
-                                           "measured_interior_agents": int(inner.sum()),
-                                           "field": "ISR3D media c1=0.05, c6=180 MPa, B=0.2, cutoff 1.5, contact rest",
-                                           "before": before, "after": after, "report": rep.as_dict()}
-    # same statistics for the same chunk of a globally seeded wall (reference)
+    after = chunk_stats(tis.positions, inner, qc, d)
+    return {"agents": tis.n_agents, "fixed_edge_agents": int(edge.sum()), "measured_interior_agents": int(inner.sum()),
+            "field": "ISR3D media c1=0.05, c6=180 MPa, B=0.2, cutoff 1.5, contact rest",
+            "before": before, "after": after, "report": rep.as_dict()}
+
+
+def main():
+    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    res = {"machine": {"nproc": os.cpu_count(), "numba_threads": numba.get_num_threads(), "commit": head},
+           "vessel": {"length_mm": L, "inner_radius_mm": RI, "outer_radius_mm": RO, "agent_radius_mm": R,
+                      "paper_agents": PAPER_AGENTS}}
+    res["global"] = global_seeding()
+    p, cell, d = per_cell_seeding(res)
+    res["per_cell_chunk_equilibration"] = chunk_equilibration(p, cell, d)
     print("chunk", res["per_cell_chunk_equilibration"])
-    write_text_atomic("results/ab_seeding_stats.json", json.dumps(res, indent=2))
+    write_text("results/ab_seeding_stats.json", json.dumps(res, indent=2))
 
 
 if __name__ == "__main__":

@@ -10,8 +10,8 @@ Stages (time of one call; size; rate = size / time):
                  1.26-2.32 mm) at agent radius r (min distance default_min_distance(r)),
                  r = 0.08 ... 0.015 mm, i.e. ~1.2e4 ... 1.77e6 agents;
 * bonds          ab_models.make_tissue (Morton sort + bond CSR, cutoff 1.5 (R_i + R_j));
-* forces         ab_models.tissue_forces (neighbour list built beforehand; the first call,
-                 incl. the build, is reported beside);
+* forces         ab_models.tissue_forces with an ab_models.NeighbourList kept across calls
+                 (the first call, incl. the list's build, is reported beside);
 * fire           one FIRE iteration: ab_models.equilibrate(max_iterations=n) / n;
 * locate         coupling.locate of the agents in the paper's 8 x 64 x 36 hex mesh
                  (coupling.build_interpolation, locate + W, reported beside);
@@ -221,17 +221,20 @@ def bench_agents(stages, radii, log=print):
             row("bonds", m, t_bond, rep, bonds=int(tissue.n_bonds), cutoff=BOND_CUTOFF)
         if "forces" in stages or "fire" in stages:
             out = np.empty_like(tissue.positions)
-            t_first, _ = best_of(lambda: ab.tissue_forces(tissue, field, out=out), 1)
-            nl = tissue._nlist
+            def first_call():  # the neighbour list's build, then the forces
+                nl = ab.NeighbourList(tissue)
+                ab.tissue_forces(tissue, field, out=out, nlist=nl)
+                return nl
+            t_first, nl = best_of(first_call, 1)
             entries = int(nl.n_entries)
-            t_f, _ = best_of(lambda: ab.tissue_forces(tissue, field, out=out), 3 if big else 7)
+            t_f, _ = best_of(lambda: ab.tissue_forces(tissue, field, out=out, nlist=nl), 3 if big else 7)
             if "forces" in stages:
                 row("forces", m, t_f, 3 if big else 7, neighbour_entries=entries,
                     entries_per_s=entries / t_f, first_call_incl_neighbour_list_s=t_first)
             if "fire" in stages:
                 its = []
                 for _ in range(2 if big else 3):
-                    rp = ab.equilibrate(tissue, field, tol=1e-12, max_iterations=FIRE_ITERATIONS)
+                    rp = ab.equilibrate(tissue, field, tol=1e-12, max_iterations=FIRE_ITERATIONS, nlist=nl)
                     its.append((rp.wall_s / max(rp.iterations, 1), rp.iterations, rp.neighbour_rebuilds))
                 t_it, n_it, rebuilds = min(its)
                 row("fire", m, t_it, len(its), iterations_per_call=n_it,

@@ -16,17 +16,17 @@ import time
 import numpy as np
 
 from ab_models import ForceField
-from ab_models._atomic import write_text_atomic
+from multiscale.atomic import write_text
 from ab_models.calibration import make_block, run_uniaxial, volume_ratio
 
 
 def sweep(moduli, c1=0.2, block=(0.8, 0.5, 0.5), radius=0.015, tol=1e-3):
     """List of result rows, one per modulus (module docstring)."""
-    b = make_block(block, radius, None, 1.5, 0, rest_length="tissue")
+    b = make_block(block, radius, None, 1.5, 0, rest_length="initial")
     agent_volume = float(np.prod(block)) / b.tissue.n_agents
     rows = []
     for kv in moduli:
-        field = ForceField([c1, 0, 0, 0, 0, 0], rest_length="tissue", bond_compression="odd",
+        field = ForceField([c1, 0, 0, 0, 0, 0], rest_length="initial", bond_compression="odd",
                            volume_modulus=kv, agent_volume=agent_volume)
         t0 = time.perf_counter()
         uni = run_uniaxial(b, field, [1.0, 1.02], tol=tol, mode="uniaxial")
@@ -53,7 +53,7 @@ def main(argv=None):
     if any(not (math.isfinite(k) and k >= 0) for k in moduli) or not a.c1 > 0:
         print("error: moduli must be >= 0 MPa and c1 > 0", file=sys.stderr)
         return 2
-    write_text_atomic(a.out, json.dumps(sweep(moduli, a.c1), indent=2))
+    write_text(a.out, json.dumps(sweep(moduli, a.c1), indent=2))
     return 0
 
 
