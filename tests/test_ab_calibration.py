@@ -20,6 +20,7 @@ def test_uniaxial_target_neo_hookean_and_polynomial():
     assert np.allclose(cal.uniaxial_cauchy_stress(c, lam), 2 * (lam ** 2 - 1 / lam) * dw, rtol=1e-8, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_boundary_stress_equals_volume_consistent_virial():
     block = cal.make_block(size=(0.3, 0.16, 0.16), radius=0.015, cutoff=1.5, seed=1)
     field = ForceField([0.1, 0, 0, 0, 0, 50.0])
@@ -56,6 +57,7 @@ def test_target_curves_match_closed_forms():
         np.testing.assert_allclose(TARGETS[mode]([c10], lam), 2 * c10 * (lam**2 - lam**-2), rtol=1e-14)
 
 
+@pytest.mark.slow
 def test_pure_shear_block_follows_the_prescribed_kinematics():
     from ab_models.calibration import make_block, run_uniaxial
     from ab_models import ForceField
@@ -72,6 +74,7 @@ def test_pure_shear_block_follows_the_prescribed_kinematics():
     assert res["stress_mpa"][1] == pytest.approx(res["sigma_xx_mpa"][1] - res["sigma_yy_mpa"][1], rel=1e-12)
 
 
+@pytest.mark.slow
 def test_volumetric_term_calibrates_linearly_in_pure_shear():
     """With the volumetric term (K fixed) the test's stress is still H + G c: H carries the
     Hertz and volumetric reactions, G the bond terms; in pure shear (J = 1 imposed) the
@@ -87,6 +90,7 @@ def test_volumetric_term_calibrates_linearly_in_pure_shear():
     assert res["stress_mpa"][1] == pytest.approx(plain["stress_mpa"][1], rel=0.1)
 
 
+@pytest.mark.slow
 def test_bonds_resisting_compression_calibrate_linearly():
     """With bond_compression "odd" the block's reaction is still linear in c_k (one NNLS
     solve per fit), and the stress-free block (rest length "initial") starts unloaded."""

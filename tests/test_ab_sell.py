@@ -134,6 +134,7 @@ def test_bitwise_independent_of_threads_and_layout_and_sums_match_general_kernel
     assert np.allclose(s_sell, s_csr, rtol=1e-12, atol=0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rest_length", ["contact", "initial"])
 def test_other_lane_width_matches_reference_and_host_width(rest_length):
     """The width the host does not use (4 with AVX-512, else 8) through compile_sell_kernels:
@@ -158,6 +159,7 @@ def test_other_lane_width_matches_reference_and_host_width(rest_length):
         _run(t, sl4, field, v, 1, sell.forces_sell, sl4.srest, True)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("lanes", [4, 8])
 def test_padding_lanes_of_the_last_block_store_nothing(lanes):
     """The last block's padding lanes repeat a real agent (with no entries): its force must
@@ -175,6 +177,7 @@ def test_padding_lanes_of_the_last_block_store_nothing(lanes):
     assert np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rest_length", ["contact", "initial"])
 def test_volumetric_term_on_both_lane_widths(rest_length):
     """The volumetric terms (Q_i, K V (J_i - 1) J_i) from the SELL rows equal
@@ -259,6 +262,7 @@ print("lanes", sl.lanes, "zmm", "zmm" in asm, "ymm", "ymm" in asm, "err", err)
 """
 
 
+@pytest.mark.slow
 def test_avx2_target_runs_four_lanes_and_matches_reference(tmp_path):
     """A compile target without AVX-512 (an AVX2 machine's NUMBA_CPU_NAME / NUMBA_CPU_FEATURES,
     in a fresh process with its own Numba cache): 4 lanes, 256-bit code only, forces within

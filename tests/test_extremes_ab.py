@@ -292,6 +292,7 @@ def test_nan_inputs_are_clear_errors(block, bad):
 
 # ---------------------------------------------------------------- pressure 0: unloaded tissue
 
+@pytest.mark.slow
 def test_unloaded_equilibrated_tissue_stays_and_has_zero_mean_virial(block):
     field = ab.ForceField(MEDIA)
     t = ab.make_tissue(block, R)

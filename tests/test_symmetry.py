@@ -143,6 +143,7 @@ def test_relax_overlaps_with_planes_keeps_images_and_plane():
     assert out[:, 1].min() >= 0 and out[:, 0].min() >= 0.3
 
 
+@pytest.mark.slow
 def test_mirror_ends_needs_fixed_ends(tmp_path):
     with pytest.raises(SceneError, match="mirror_ends"):
         load_scene("coarse", ["coupling.mirror_ends=true", "loading.ends='free'"])
@@ -162,6 +163,7 @@ def test_shipped_scenes():
     assert s["geometry"]["length_mm"] == pytest.approx(0.64)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["quarter", "slab"])
 def test_coarse_quarter_and_slab_run_end_to_end(tmp_path, case):
     over = (["geometry.sector='quarter'"] if case == "quarter" else
