@@ -1,7 +1,7 @@
-"""Cylindrical stress components and the paper's (x, r) bins (paper §2.5).
+"""The paper's (x, r) bins (paper §2.5).
 
-Both models' stresses are rotated to cylindrical components, then averaged over theta in
-square bins of the deformed (x, r) plane that the FE and AB data share.
+Both models' stresses, rotated to cylindrical components (``coupling.cylindrical_components``),
+are averaged over theta in square bins of the deformed (x, r) plane that the FE and AB data share.
 """
 from __future__ import annotations
 
@@ -10,34 +10,6 @@ from dataclasses import dataclass
 import numpy as np
 
 COMPONENTS = ("circumferential", "radial", "axial")
-
-
-def cylindrical_components(points: np.ndarray, stress: np.ndarray) -> np.ndarray:
-    """Circumferential, radial and axial normal stress.
-
-    points: (P,3) mm, deformed positions (axis x); stress: (P,3,3) Cartesian, MPa.
-    Returns (P,3) MPa, columns (sigma_theta_theta, sigma_rr, sigma_xx). Points on the axis
-    (r = 0) have no defined theta/r direction and are rejected.
-    """
-    points = np.asarray(points, dtype=float)
-    stress = np.asarray(stress, dtype=float)
-    if points.ndim != 2 or points.shape[1] != 3 or stress.shape != (points.shape[0], 3, 3):
-        raise ValueError(f"cylindrical_components: points (P,3) and stress (P,3,3) expected, got "
-                         f"{points.shape} and {stress.shape}")
-    r = np.hypot(points[:, 1], points[:, 2])
-    if np.any(r <= 0):
-        raise ValueError("cylindrical_components: a point lies on the vessel axis (r = 0)")
-    e_r = np.zeros_like(points)
-    e_r[:, 1] = points[:, 1] / r
-    e_r[:, 2] = points[:, 2] / r
-    e_t = np.zeros_like(points)
-    e_t[:, 1] = -points[:, 2] / r
-    e_t[:, 2] = points[:, 1] / r
-    out = np.empty((points.shape[0], 3))
-    out[:, 0] = np.einsum("pi,pij,pj->p", e_t, stress, e_t)
-    out[:, 1] = np.einsum("pi,pij,pj->p", e_r, stress, e_r)
-    out[:, 2] = stress[:, 0, 0]
-    return out
 
 
 @dataclass

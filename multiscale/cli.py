@@ -15,13 +15,12 @@ import sys
 from pathlib import Path
 from typing import Callable
 
-from ab_models.calibration import main as calibrate_agents
 from ab_models.errors import ABInputError, NumericalError
 from coupling.errors import CouplingError
-from fe_models.calibration import main as calibrate_fe
 from fe_models.errors import ConvergenceError, FEInputError
 from mpi4py import MPI
 
+from .calibrate import agents_main, fe_main
 from .dryrun import describe
 from .errors import OutputError, SceneError
 from .pipeline import run_staged
@@ -105,7 +104,7 @@ def _command(args) -> int:
     if args.command == "run":
         return _run(args)
     if args.command == "calibrate":
-        calibrate = calibrate_fe if args.model == "fe" else calibrate_agents
+        calibrate = fe_main if args.model == "fe" else agents_main
         return calibrate(args.rest) or 0
     if args.command == "scenes":
         print("\n".join(builtin_scenes()))

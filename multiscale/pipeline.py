@@ -19,6 +19,7 @@ from pathlib import Path
 
 import ab_models
 import coupling
+from coupling.cylindrical import cylindrical_components
 import fe_models
 import numpy as np
 from ab_models import symmetry
@@ -26,8 +27,9 @@ from mpi4py import MPI
 
 from . import __version__, outdir
 from .atomic import atomic_path, write_json, write_text
-from .binning import COMPONENTS, BinGrid, compare_bins, cylindrical_components
+from .binning import COMPONENTS, BinGrid, compare_bins
 from .bond_parameters import bond_parameters
+from .fe_settings import fe_settings
 from .geometry import WallGeometry, geometry_from_scene
 from .report import table_markdown, write_bins_csv, write_heatmaps
 
@@ -168,7 +170,7 @@ def run_agents(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: 
 def run_fe(scene: dict, stage: Path, comm, progress: bool) -> FEResult:
     """FE pressurisation of the scene's wall on every rank; writes stage/fe_history.h5.
     (The one call of the FE model: its settings come from the scene here.)"""
-    blocks = fe_models.run_pressurization(scene, stage, comm=comm, progress=progress)
+    blocks = fe_models.run_pressurization(fe_settings(scene), stage, comm=comm, progress=progress)
     return FEResult(material=blocks["material"], fe=blocks["fe"], history_path=stage / "fe_history.h5")
 
 

@@ -18,6 +18,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Callable
 
+from fe_models.settings import LINEAR_SOLVERS
+
 from .errors import SceneError
 
 OUTPUT_ITEMS = ("summary", "fe_history", "fe_xdmf", "agents_h5", "agents_vtp", "virial",
@@ -53,7 +55,7 @@ def _int_range(lo, hi):
 _LAYER_KEYS = {"name", "outer_radius_mm", "calibration", "coefficients_mpa", "bulk_shear_ratio"}
 _ENDS = _choice("fixed", "free")
 _SECTOR = _choice("full", "quarter")
-_LINEAR = _choice("auto", "lagged_lu", "mumps", "gamg", "hypre", "al_gamg", "gmg")
+_LINEAR = _choice(*LINEAR_SOLVERS)
 _SEEDING = _choice("per_cell", "global")
 _COMPRESSION = _choice("none", "odd")
 _REST = _choice("contact", "initial")
@@ -108,12 +110,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "solver": {
         "linear": Key("auto", str, "-", "Linear solver: 'auto' (structured tube: lagged_lu up to 1M dofs, "
-                      "gmg beyond; other meshes: lagged_lu up to 1.5M dofs, gamg beyond), 'lagged_lu' (GMRES preconditioned by "
-                      "a reused MUMPS LU), 'mumps' (fresh LU each iteration), 'gamg' / 'hypre' (GMRES + "
-                      "AMG), 'al_gamg' (FGMRES + augmented-Lagrangian AMG: 3.5-7x slower than lagged_lu, "
-                      "3.8x less memory at 257k dofs; results/benchmarks_fe_al.md), 'gmg' (GMRES + "
-                      "geometric multigrid on the structured tube: cost ~ dofs^1.1-1.2, 3-5x slower than "
-                      "lagged_lu below 258k dofs; results/benchmarks_fe_gmg.md).", *_LINEAR),
+                      "gmg beyond; other meshes: lagged_lu up to 1.5M dofs, gamg beyond), 'lagged_lu' (GMRES "
+                      "preconditioned by a reused MUMPS LU), 'mumps' (fresh LU each iteration), 'gamg' (GMRES + "
+                      "smoothed-aggregation AMG), 'gmg' (GMRES + geometric multigrid on the structured tube). "
+                      "Costs: docs/fe_models.md.", *_LINEAR),
         "newton_rtol": Key(1e-9, float, "-", "Newton relative residual tolerance.", _positive, "> 0"),
         "newton_atol": Key(1e-12, float, "N", "Newton absolute residual tolerance.", _positive, "> 0"),
         "max_newton_iterations": Key(30, int, "-", "Newton iterations per step before cutback.",

@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from multiscale.binning import BinGrid, compare_bins, cylindrical_components
+from coupling.cylindrical import cylindrical_components
+from multiscale.binning import BinGrid, compare_bins
 
 
 def random_ring_points(n, rng, ri=1.0, ro=2.0, length=3.0):
