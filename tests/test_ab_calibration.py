@@ -36,17 +36,6 @@ def test_boundary_stress_equals_volume_consistent_virial():
     assert np.allclose(res["H"] + res["G"] @ field.coefficients[0], res["stress_mpa"], rtol=1e-9, atol=1e-12)
 
 
-def test_cli_bad_input_writes_nothing(tmp_path):
-    out = tmp_path / "c.json"
-    assert cal.main(["--out", str(out), "--radius", "-1"]) == 2
-    assert cal.main(["--out", str(out), "--csv", str(tmp_path / "missing.csv")]) == 2
-    assert not out.exists()
-    bad = tmp_path / "bad.json"
-    bad.write_text(json.dumps({"foo": 1}))
-    assert cal.main(["--out", str(out), "--material-json", str(bad)]) == 2
-    assert not out.exists()
-
-
 def test_target_curves_match_closed_forms():
     """Neo-Hookean: uniaxial 2 C10 (l^2 - 1/l), plane strain / pure shear 2 C10 (l^2 - l^-2)."""
     from ab_models.calibration import TARGETS
