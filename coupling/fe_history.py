@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 
 import h5py
@@ -34,10 +33,6 @@ from .errors import CouplingError
 
 JSON_ATTRS = ("material", "scene")            # JSON documents
 PLAIN_ATTRS = ("units", "ends", "sector", "pressure_mpa")  # plain strings / numbers
-
-
-def _alias(field_name: str, shape: str) -> property:
-    return property(lambda self: getattr(self, field_name), doc=f"= {field_name}, {shape}.")
 
 
 @dataclass
@@ -61,13 +56,6 @@ class FEHistory:
     @property
     def n_steps(self) -> int:
         return self.load.shape[0]
-
-    # old names the pipeline still reads (read-only)
-    inner_radius = _alias("inner_radius_mm", "(S,) mm")
-    outer_radius = _alias("outer_radius_mm", "(S,) mm")
-    cell_stress = _alias("stress", "(E,3,3) MPa")
-    cell_stress_cylindrical = _alias("stress_cylindrical", "(E,3) MPa")
-    cell_centre_deformed = _alias("centre_deformed", "(E,3) mm")
 
     def positions(self, step: int) -> np.ndarray:
         """Deformed node coordinates of a load step, (N,3) mm."""
@@ -177,31 +165,20 @@ def read_fe_history(path) -> FEHistory:
 
 
 def write_fe_history(path, history: FEHistory) -> None:
-    """Write an FEHistory atomically (temporary file in the same folder, then os.replace);
-    ``stress_cylindrical`` is not written (the reader derives it).
+    """Write an FEHistory to ``path`` (``stress_cylindrical`` is not written: the reader
+    derives it). Not atomic: wrap it in ``multiscale.atomic.atomic_path`` where a partial
+    file must never appear.
 
     For tests, and for converting results of other FE codes (e.g. through meshio)."""
     path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
     arrays = {name: np.asarray(getattr(history, name)) for name in _DATASETS}
     _check(arrays, path)
-    fd, tmp = tempfile.mkstemp(prefix=".fe_history.", suffix=".h5.tmp", dir=folder)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            for name, ds in _DATASETS.items():
-                f.create_dataset(ds, data=arrays[name])
-            for key, value in history.attrs.items():
-                if key in JSON_ATTRS:
-                    f.attrs[key] = value if isinstance(value, str) else json.dumps(value)
-                else:
-                    f.attrs[key] = value
-            f.attrs["package_version"] = history.package_version
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with h5py.File(path, "w") as f:
+        for name, ds in _DATASETS.items():
+            f.create_dataset(ds, data=arrays[name])
+        for key, value in history.attrs.items():
+            if key in JSON_ATTRS:
+                f.attrs[key] = value if isinstance(value, str) else json.dumps(value)
+            else:
+                f.attrs[key] = value
+        f.attrs["package_version"] = history.package_version

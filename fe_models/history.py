@@ -25,9 +25,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import json
-import os
 import pathlib
-import shutil
 
 import h5py
 import numpy as np
@@ -105,37 +103,27 @@ def surface_radii(nodes, displacement, inner_radius, outer_radius, tol):
     return float(r[inner].mean()), float(r[outer].mean())
 
 
-def _tmp_name(path):
-    path = pathlib.Path(path)
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
-
-
 def write_history(path, *, nodes, cells, loads, pressures, displacements, inner_radii,
                   outer_radii, stress, centre_deformed, attrs):
-    """Write fe_history.h5 atomically (call on one rank only)."""
+    """Write fe_history.h5 (call on one rank only). Not atomic: the pipeline writes into a
+    staging folder that replaces the output folder only when the run is complete."""
     path = pathlib.Path(path)
-    tmp = _tmp_name(path)
-    try:
-        with h5py.File(tmp, "w") as h:
-            g = h.create_group("mesh")
-            g["nodes"] = np.asarray(nodes, dtype=np.float64)
-            g["cells"] = np.asarray(cells, dtype=np.int64)
-            g = h.create_group("steps")
-            g["load"] = np.asarray(loads, dtype=np.float64)
-            g["pressure_mpa"] = np.asarray(pressures, dtype=np.float64)
-            g.create_dataset("displacement", data=np.asarray(displacements, dtype=np.float64),
-                             chunks=(1,) + np.shape(displacements)[1:])
-            g["inner_radius_mm"] = np.asarray(inner_radii, dtype=np.float64)
-            g["outer_radius_mm"] = np.asarray(outer_radii, dtype=np.float64)
-            g = h.create_group("cells")
-            g["stress"] = np.asarray(stress, dtype=np.float64)
-            g["centre_deformed"] = np.asarray(centre_deformed, dtype=np.float64)
-            for key, value in attrs.items():
-                h.attrs[key] = value if not isinstance(value, (dict, list)) else json.dumps(value)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with h5py.File(path, "w") as h:
+        g = h.create_group("mesh")
+        g["nodes"] = np.asarray(nodes, dtype=np.float64)
+        g["cells"] = np.asarray(cells, dtype=np.int64)
+        g = h.create_group("steps")
+        g["load"] = np.asarray(loads, dtype=np.float64)
+        g["pressure_mpa"] = np.asarray(pressures, dtype=np.float64)
+        g.create_dataset("displacement", data=np.asarray(displacements, dtype=np.float64),
+                         chunks=(1,) + np.shape(displacements)[1:])
+        g["inner_radius_mm"] = np.asarray(inner_radii, dtype=np.float64)
+        g["outer_radius_mm"] = np.asarray(outer_radii, dtype=np.float64)
+        g = h.create_group("cells")
+        g["stress"] = np.asarray(stress, dtype=np.float64)
+        g["centre_deformed"] = np.asarray(centre_deformed, dtype=np.float64)
+        for key, value in attrs.items():
+            h.attrs[key] = value if not isinstance(value, (dict, list)) else json.dumps(value)
     return path
 
 
@@ -151,18 +139,11 @@ def read_history(path):
 
 
 def write_xdmf(out_dir, mesh, u, steps, cell_functions):
-    """fe.xdmf (+ fe.h5): displacement at each (load, local array) of ``steps`` and the
-    final cell functions. Collective; written in a temporary directory and moved into
-    ``out_dir`` (the XDMF file refers to its HDF5 file by name, so names are kept)."""
-    comm = mesh.comm
-    out_dir = pathlib.Path(out_dir)
-    tmpdir = out_dir / f".fe_xdmf.tmp-{comm.bcast(os.getpid(), root=0)}"
-    if comm.rank == 0:
-        tmpdir.mkdir(parents=True, exist_ok=True)
-    comm.barrier()
+    """fe.xdmf (+ fe.h5) in ``out_dir``: displacement at each (load, local array) of ``steps``
+    and the final cell functions. Collective. Not atomic (see ``write_history``)."""
     current = u.x.array.copy()
     try:
-        with compat.XDMFFile(comm, str(tmpdir / XDMF_NAME), "w") as xdmf:
+        with compat.XDMFFile(mesh.comm, str(pathlib.Path(out_dir) / XDMF_NAME), "w") as xdmf:
             xdmf.write_mesh(mesh)
             for load, values in steps:
                 u.x.array[:] = values
@@ -170,14 +151,6 @@ def write_xdmf(out_dir, mesh, u, steps, cell_functions):
             last = float(steps[-1][0]) if steps else 0.0
             for f in cell_functions:
                 xdmf.write_function(f, last)
-        comm.barrier()
-        if comm.rank == 0:
-            h5 = pathlib.Path(XDMF_NAME).with_suffix(".h5").name
-            os.replace(tmpdir / h5, out_dir / h5)
-            os.replace(tmpdir / XDMF_NAME, out_dir / XDMF_NAME)
     finally:
         u.x.array[:] = current
-        comm.barrier()
-        if comm.rank == 0:
-            shutil.rmtree(tmpdir, ignore_errors=True)
-    return out_dir / XDMF_NAME
+    return pathlib.Path(out_dir) / XDMF_NAME

@@ -43,7 +43,6 @@ def test_round_trip(tmp_path):
         assert np.array_equal(getattr(r, name), getattr(h, name)), name
     assert r.cells.dtype == np.int64 and r.attrs == h.attrs and r.package_version == "0.1.0"
     assert r.n_steps == 4 and np.array_equal(r.positions(3), h.nodes + h.displacement[3])
-    assert r.inner_radius is r.inner_radius_mm and r.cell_stress_cylindrical is r.stress_cylindrical
     with h5py.File(path, "r") as f:
         assert "/cells/stress_cylindrical" not in f      # derived on read
 
