@@ -20,36 +20,30 @@ import sys
 import numpy as np
 
 from ab_models.calibration import TARGETS, calibrate, read_curve_csv, read_material_json
-from ab_models.errors import ABInputError, NumericalError
+from ab_models.errors import ABInputError
 from fe_models import calibration as fe_calibration
 from fe_models.errors import FEInputError
 from fe_models.material import resolve_calibration
 
 from .atomic import write_json
+from .errors import OutputError, reporting_errors
 
-EXIT_INPUT = 2
-EXIT_NUMERICAL = 3
 REPOSITORY = pathlib.Path(__file__).resolve().parents[1]
 
 
-def _write_result(compute, out, input_errors, numerical_errors=(), stream=None) -> int:
+def _write_result(compute, out, stream=None) -> int:
     """Run ``compute()`` -> (record, message), write the record to ``out`` as JSON
-    (atomically) and print the message to ``stream`` (stdout); returns the exit status."""
-    try:
+    (atomically) and print the message to ``stream`` (stdout); returns the exit status
+    (``multiscale.errors.reporting_errors``: bad input 2, numerical failure 3)."""
+    def action() -> int:
         record, message = compute()
-    except input_errors as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
-    except numerical_errors as exc:
-        print(f"numerical error: {exc}", file=sys.stderr)
-        return EXIT_NUMERICAL
-    try:
-        write_json(out, record)
-    except OSError as exc:
-        print(f"error: cannot write {out}: {exc}", file=sys.stderr)
-        return EXIT_INPUT
-    print(message, file=stream or sys.stdout)
-    return 0
+        try:
+            write_json(out, record)
+        except OSError as exc:
+            raise OutputError(f"cannot write {out}: {exc}") from None
+        print(message, file=stream or sys.stdout)
+        return 0
+    return reporting_errors("multiscale calibrate", action)
 
 
 # ------------------------------------------------------------------------------- FE
@@ -127,7 +121,7 @@ def _fe_fit(args):
 def fe_main(argv=None) -> int:
     """``multiscale calibrate fe ...``; returns the exit status."""
     args = fe_parser().parse_args(argv)
-    return _write_result(lambda: _fe_fit(args), args.out, FEInputError)
+    return _write_result(lambda: _fe_fit(args), args.out)
 
 
 # --------------------------------------------------------------------------- agents
@@ -223,8 +217,7 @@ def _agents_fit(args):
 def agents_main(argv=None) -> int:
     """``multiscale calibrate agents ...``; returns the exit status."""
     args = agents_parser().parse_args(argv)
-    return _write_result(lambda: _agents_fit(args), args.out, ABInputError, NumericalError,
-                         stream=sys.stderr)
+    return _write_result(lambda: _agents_fit(args), args.out, stream=sys.stderr)
 
 
 if __name__ == "__main__":

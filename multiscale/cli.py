@@ -13,25 +13,15 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Callable
 
-from ab_models.errors import ABInputError, NumericalError
-from coupling.errors import CouplingError
-from fe_models.errors import ConvergenceError, FEInputError
 from mpi4py import MPI
 
 from .calibrate import agents_main, fe_main
 from .dryrun import describe
-from .errors import OutputError, SceneError
+from .errors import reporting_errors
 from .pipeline import run_staged
 from .scene import builtin_scenes, load_scene, scene_keys_document
 
-EXIT_INPUT = 2
-EXIT_NUMERICAL = 3
-#: errors reported as one line and exit status EXIT_INPUT: the user's input cannot be used
-INPUT_ERRORS = (SceneError, OutputError, FEInputError, ABInputError, CouplingError)
-#: errors reported with exit status EXIT_NUMERICAL: the computation failed
-NUMERICAL_ERRORS = (ConvergenceError, NumericalError)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -85,19 +75,6 @@ def _print_summary(summary: dict, out: Path) -> None:
         print(f"  {name:15s} FE {s['fe_mean_mpa']:+.4f} MPa  AB {s['ab_mean_mpa']:+.4f} MPa  "
               f"average inaccuracy {s['average_inaccuracy_pct']:.1f} %  "
               f"robust {s['robust_inaccuracy_pct']:.1f} %")
-
-
-def reporting_errors(prog: str, action: Callable[[], int]) -> int:
-    """Run ``action``; an input error becomes one line ``PROG: error: ...`` on stderr and
-    EXIT_INPUT, a numerical failure ``PROG: numerical error: ...`` and EXIT_NUMERICAL."""
-    try:
-        return action()
-    except INPUT_ERRORS as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return EXIT_INPUT
-    except NUMERICAL_ERRORS as exc:
-        print(f"{prog}: numerical error: {exc}", file=sys.stderr)
-        return EXIT_NUMERICAL
 
 
 def _command(args) -> int:

@@ -1,6 +1,4 @@
 """Bond calibration: target curve, boundary stress vs volume-consistent virial, CLI errors."""
-import json
-
 import numpy as np
 import pytest
 

@@ -124,7 +124,7 @@ def test_agents_bad_input_is_exit_2_and_writes_nothing(tmp_path, capsys):
     out = tmp_path / "bonds.json"
     assert agents_main(["--radius", "-1", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("error: ") and "\n" not in err
+    assert err.startswith("multiscale calibrate: error: ") and "\n" not in err
     assert agents_main(["--out", str(out), "--csv", str(tmp_path / "missing.csv")]) == 2
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"foo": 1}))

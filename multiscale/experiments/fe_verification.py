@@ -21,7 +21,6 @@ St-Venant stress distribution; the mid-section radius (nodes at x = L/2) is repo
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import tempfile
 import time

@@ -18,7 +18,7 @@ from pathlib import Path
 from mpi4py import MPI
 
 from multiscale.atomic import write_json, write_text
-from multiscale.cli import reporting_errors
+from multiscale.errors import reporting_errors
 from multiscale.pipeline import run_staged
 from multiscale.report import table_markdown
 from multiscale.scene import load_scene

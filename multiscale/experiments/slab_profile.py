@@ -13,7 +13,6 @@ edges (a control: no planes there). Writes RESULTS/slab_profile.json and .md (me
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
