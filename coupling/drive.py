@@ -132,7 +132,7 @@ def _check_inputs(tissue, history, W: _Applier, ends, near_lumen, lumen_depth):
 
 
 def _follow_history(tissue, field, history: FEHistory, W: _Applier, report: DriveReport, substeps: int,
-                    relax_iterations: int, progress: bool) -> None:
+                    relax_iterations: int, progress: bool, nlist) -> None:
     """Move the agents through the FE load steps 1..S-1 (``ab_models.follow_trajectory``),
     recording each step in ``report``."""
     disp = history.displacement
@@ -142,7 +142,7 @@ def _follow_history(tissue, field, history: FEHistory, W: _Applier, report: Driv
             t0 = time.perf_counter()
             increment = W(disp[s] - disp[s - 1])
             tr = ab_models.follow_trajectory(tissue, field, increment, substeps=substeps,
-                                             relax_iterations=relax_iterations)
+                                             relax_iterations=relax_iterations, nlist=nlist)
             target = tissue.reference + W(disp[s])
             dev = float(np.linalg.norm(tissue.positions - target, axis=1).max()) if tissue.n_agents else 0.0
             # (images deviate exactly as their sources: the maximum is that of the real agents)
@@ -192,7 +192,7 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str,
                  near_lumen: Callable[[np.ndarray, float], np.ndarray], lumen_depth: float | None = None,
                  substeps: int = 4, relax_iterations: int = 50,
                  tol: float = 1e-3, max_iterations: int = 20000, progress: bool = True,
-                 method: str = "fire", mirror_ends: bool = False) -> DriveReport:
+                 method: str = "fire", mirror_ends: bool = False, nlist=None) -> DriveReport:
     """Drive ``tissue`` (ab_models.Tissue, changed in place) along the FE history (paper §2.3).
 
     operator: W (M real agents × N FE nodes) built on ``tissue.reference[:tissue.n_real]``
@@ -205,7 +205,9 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str,
     diameter, 2·max radius). substeps, relax_iterations:
     per load step, passed to ``ab_models.follow_trajectory``; tol, max_iterations, method:
     the final ``ab_models.equilibrate``. mirror_ends: the tissue has images across the end
-    planes (ends must be "fixed"); end agents are then left free. Returns a :class:`DriveReport`.
+    planes (ends must be "fixed"); end agents are then left free. nlist: the tissue's
+    ``ab_models.NeighbourList`` to keep using (None: one is built here and used for every
+    step). Returns a :class:`DriveReport`.
     """
     t_start = time.perf_counter()
     W = _Applier(operator, tissue.images)
@@ -215,7 +217,9 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str,
     diameter = 2.0 * float(np.max(tissue.radius))
     depth = diameter if lumen_depth is None else float(lumen_depth)
     report = DriveReport(lumen_depth_mm=depth)
-    _follow_history(tissue, field, history, W, report, substeps, relax_iterations, progress)
+    if nlist is None:
+        nlist = ab_models.NeighbourList(tissue)
+    _follow_history(tissue, field, history, W, report, substeps, relax_iterations, progress, nlist)
     report.drive_wall_s = time.perf_counter() - t_start
 
     final = tissue.reference + W(history.displacement[-1])
@@ -223,7 +227,7 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str,
         tissue, final, history, near_lumen, depth, diameter, fix_ends=ends == "fixed" and not mirror_ends)
     t0 = time.perf_counter()
     eq = ab_models.equilibrate(tissue, field, tol=tol, max_iterations=max_iterations, method=method,
-                               progress=progress)
+                               progress=progress, nlist=nlist)
     report.equilibrate_wall_s = time.perf_counter() - t0
     report.equilibration = {k: v for k, v in _report_as_dict(eq).items()
                             if isinstance(v, (int, float, str, bool))}

@@ -69,6 +69,7 @@ class Bonded:
 
     tissue: ab_models.Tissue
     field: ab_models.ForceField
+    nlist: ab_models.NeighbourList
     coefficients: np.ndarray
     volume_modulus: float
     agent_volume: float
@@ -81,6 +82,7 @@ class Driven:
 
     tissue: ab_models.Tissue
     field: ab_models.ForceField
+    nlist: ab_models.NeighbourList
     operator: coupling.TrilinearInterpolation
     report: coupling.DriveReport
 
@@ -267,6 +269,7 @@ def bond(scene: dict, geometry: WallGeometry, planes, seeded: Seeded, progress: 
                                             ab_models.image_depth(radius, a["bond_cutoff"]),
                                             cutoff=a["bond_cutoff"], rest_length=a["rest_length"],
                                             layer=geometry.layer_of(points))
+    nlist = ab_models.NeighbourList(tissue)  # kept for every later force evaluation of this tissue
     coefficients, volume_modulus = bond_parameters(scene)
     # the volumetric term's energy scale: the reference wall volume per agent (plane agents
     # count by their share of the domain, ab_models.symmetry.agent_share)
@@ -280,11 +283,12 @@ def bond(scene: dict, geometry: WallGeometry, planes, seeded: Seeded, progress: 
         held = tissue.mobile.copy()  # images and on-plane axes stay immobile
         tissue.mobile[:n_real] &= ~geometry.surface_layer(tissue.positions[:n_real], 2 * radius)[:, None]
         settle = ab_models.equilibrate(tissue, field, tol=a["seed_equilibrium_tol"],
-                                       max_iterations=scene["coupling"]["max_iterations"], progress=progress)
+                                       max_iterations=scene["coupling"]["max_iterations"], progress=progress,
+                                       nlist=nlist)
         tissue.mobile[:] = held
         tissue.reference[:] = tissue.positions
-    return Bonded(tissue=tissue, field=field, coefficients=coefficients, volume_modulus=volume_modulus,
-                  agent_volume=agent_volume, settle_report=settle)
+    return Bonded(tissue=tissue, field=field, nlist=nlist, coefficients=coefficients,
+                  volume_modulus=volume_modulus, agent_volume=agent_volume, settle_report=settle)
 
 
 def locate(scene: dict, history, bonded: Bonded) -> coupling.TrilinearInterpolation:
@@ -306,8 +310,10 @@ def drive(scene: dict, geometry: WallGeometry, history, bonded: Bonded, operator
         bonded.tissue, bonded.field, history, operator, ends=scene["loading"]["ends"],
         near_lumen=geometry.near_lumen, lumen_depth=c["lumen_depth_mm"] or None, substeps=c["substeps"],
         relax_iterations=c["relax_iterations"], tol=c["equilibrium_tol"],
-        max_iterations=c["max_iterations"], progress=progress, mirror_ends=c["mirror_ends"])
-    return Driven(tissue=bonded.tissue, field=bonded.field, operator=operator, report=report)
+        max_iterations=c["max_iterations"], progress=progress, mirror_ends=c["mirror_ends"],
+        nlist=bonded.nlist)
+    return Driven(tissue=bonded.tissue, field=bonded.field, nlist=bonded.nlist, operator=operator,
+                  report=report)
 
 
 def measure(scene: dict, geometry: WallGeometry, history, driven: Driven, t0: float,
@@ -327,7 +333,8 @@ def measure(scene: dict, geometry: WallGeometry, history, driven: Driven, t0: fl
     volume = None
     if scene["analysis"]["stress_volume"] == "tissue":
         volume = geometry.deformed_wall_volume(history) / float(share.sum())
-    virial = ab_models.tissue_virial_stress(mirrored, driven.field, volume=volume)[:real.n_agents]
+    virial = ab_models.tissue_virial_stress(mirrored, driven.field, volume=volume,
+                                            nlist=driven.nlist)[:real.n_agents]
     ab_cyl = cylindrical_components(real.positions, virial)
     deformed_nodes = history.nodes + history.displacement[-1]
     r_nodes = np.hypot(deformed_nodes[:, 1], deformed_nodes[:, 2])
