@@ -165,12 +165,38 @@ def agent_radii(quick, max_agents):
 
 
 # ----------------------------------------------------------------------------- agents
+def _bench_forces_and_fire(stages, tissue, field, big, m, row):
+    """The forces and fire stages of one tissue: first call (neighbour list build
+    included), then repeated force evaluations and short FIRE runs on one NeighbourList."""
+    import ab_models as ab
+
+    out = np.empty_like(tissue.positions)
+    def first_call():  # the neighbour list's build, then the forces
+        nl = ab.NeighbourList(tissue)
+        ab.tissue_forces(tissue, field, out=out, nlist=nl)
+        return nl
+    t_first, nl = best_of(first_call, 1)
+    entries = int(nl.n_entries)
+    t_f, _ = best_of(lambda: ab.tissue_forces(tissue, field, out=out, nlist=nl), 3 if big else 7)
+    if "forces" in stages:
+        row("forces", m, t_f, 3 if big else 7, neighbour_entries=entries,
+            entries_per_s=entries / t_f, first_call_incl_neighbour_list_s=t_first)
+    if "fire" in stages:
+        its = []
+        for _ in range(2 if big else 3):
+            rp = ab.equilibrate(tissue, field, tol=1e-12, max_iterations=FIRE_ITERATIONS, nlist=nl)
+            its.append((rp.wall_s / max(rp.iterations, 1), rp.iterations, rp.neighbour_rebuilds))
+        t_it, n_it, rebuilds = min(its)
+        row("fire", m, t_it, len(its), iterations_per_call=n_it,
+            neighbour_rebuilds_in_best_call=rebuilds, entries_per_s=entries / t_it)
+
+
 def bench_agents(stages, radii, log=print):
     import ab_models as ab
     import coupling
     from coupling.meshes import paper_tube_mesh
 
-    from .bench_ab import L, RI, RO, tube_inside
+    from .bench_ab import L, RO, tube_inside
 
     nodes, cells = paper_tube_mesh()
     field = ab.ForceField(BOND_COEFFICIENTS)
@@ -218,26 +244,7 @@ def bench_agents(stages, radii, log=print):
         if "bonds" in stages:
             row("bonds", m, t_bond, rep, bonds=int(tissue.n_bonds), cutoff=BOND_CUTOFF)
         if "forces" in stages or "fire" in stages:
-            out = np.empty_like(tissue.positions)
-            def first_call():  # the neighbour list's build, then the forces
-                nl = ab.NeighbourList(tissue)
-                ab.tissue_forces(tissue, field, out=out, nlist=nl)
-                return nl
-            t_first, nl = best_of(first_call, 1)
-            entries = int(nl.n_entries)
-            t_f, _ = best_of(lambda: ab.tissue_forces(tissue, field, out=out, nlist=nl), 3 if big else 7)
-            if "forces" in stages:
-                row("forces", m, t_f, 3 if big else 7, neighbour_entries=entries,
-                    entries_per_s=entries / t_f, first_call_incl_neighbour_list_s=t_first)
-            if "fire" in stages:
-                its = []
-                for _ in range(2 if big else 3):
-                    rp = ab.equilibrate(tissue, field, tol=1e-12, max_iterations=FIRE_ITERATIONS, nlist=nl)
-                    its.append((rp.wall_s / max(rp.iterations, 1), rp.iterations, rp.neighbour_rebuilds))
-                t_it, n_it, rebuilds = min(its)
-                row("fire", m, t_it, len(its), iterations_per_call=n_it,
-                    neighbour_rebuilds_in_best_call=rebuilds, entries_per_s=entries / t_it)
-            del out
+            _bench_forces_and_fire(stages, tissue, field, big, m, row)
         ref = np.ascontiguousarray(tissue.reference)
         n_bonds = int(tissue.n_bonds)
         del tissue
