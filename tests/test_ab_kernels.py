@@ -10,15 +10,8 @@ from ab_models import reference as ref
 MEDIA = np.array([0.05, 0, 0, 0, 0, 180.0])
 
 
-def cluster(n=250, seed=3, box=0.12, r=0.015, spread=0.0):
-    rng = np.random.default_rng(seed)
-    p = rng.uniform(0, box, (n, 3))
-    rad = r * (1 + spread * rng.uniform(-1, 1, n))
-    return p, rad
-
-
 @pytest.mark.parametrize("spread", [0.0, 0.3])
-def test_forces_match_numpy_reference(spread):
+def test_forces_match_numpy_reference(spread, cluster):
     p, r = cluster(spread=spread)
     b = ab.build_bonds(p, r, 1.3)
     assert len(b) > 100
@@ -34,7 +27,7 @@ def test_forces_match_numpy_reference(spread):
     assert np.abs(f - f0).max() <= 1e-12 * np.abs(f0).max()
 
 
-def test_virial_matches_numpy_reference():
+def test_virial_matches_numpy_reference(cluster):
     p, r = cluster(spread=0.2)
     b = ab.build_bonds(p, r, 1.3)
     for vol in (None, 2.5e-5):
@@ -44,7 +37,7 @@ def test_virial_matches_numpy_reference():
     assert np.allclose(ab.virial_pressure(s), -np.trace(s, axis1=1, axis2=2) / 3)
 
 
-def test_force_is_minus_energy_gradient():
+def test_force_is_minus_energy_gradient(cluster):
     p, r = cluster(n=60, box=0.06, spread=0.2, seed=5)
     b = ab.build_bonds(p, r, 1.3)
     rest = 0.95 * (r[b[:, 0]] + r[b[:, 1]])  # so that bonded pairs stretch and overlap
@@ -65,7 +58,7 @@ def test_force_is_minus_energy_gradient():
 
 
 @pytest.mark.parametrize("volumetric", [False, True])
-def test_newton_third_law_and_thread_determinism(volumetric):
+def test_newton_third_law_and_thread_determinism(volumetric, cluster):
     """Both tissue force kernels (unequal radii: the general CSR kernel), with and without
     the volumetric term: the same forces bit for bit on one thread and on all, and zero
     net force."""
@@ -86,7 +79,7 @@ def test_newton_third_law_and_thread_determinism(volumetric):
     assert np.abs(f1.sum(axis=0)).max() <= 1e-13 * np.abs(f1).max() * np.sqrt(len(p))
 
 
-def test_tissue_forces_layer_rule_and_order():
+def test_tissue_forces_layer_rule_and_order(cluster):
     p, r = cluster(n=400, box=0.15)
     layer = (p[:, 0] > 0.075).astype(np.int8)
     coefs = np.array([MEDIA, [0.014, 0, 0, 0, 40, 175]])
@@ -102,7 +95,7 @@ def test_tissue_forces_layer_rule_and_order():
     assert np.array_equal(np.sort(t.order), np.arange(len(p)))
 
 
-def test_initial_rest_length_gives_bond_free_start():
+def test_initial_rest_length_gives_bond_free_start(cluster):
     p, r = cluster(n=300, box=0.2)
     t = ab.make_tissue(p, r, cutoff=1.2, rest_length="initial")
     b = t.bonds()
@@ -127,7 +120,7 @@ def test_characteristic_force_is_isr3d_definition():
 
 
 @pytest.mark.parametrize("spread", [0.0, 0.3])
-def test_bond_compression_matches_reference_and_energy(spread):
+def test_bond_compression_matches_reference_and_energy(spread, cluster):
     """bond_compression "odd": bonds shorter than their rest length push, with the odd
     extension of the polynomial; Numba (public API and tissue kernels, general and uniform
     fast path) equals the NumPy reference, and the force is minus the energy gradient."""
@@ -167,7 +160,7 @@ def test_bond_compression_matches_reference_and_energy(spread):
         assert np.abs(sv - sr).max() <= 1e-12 * np.abs(sr).max()
 
 
-def test_bond_compression_rejects_unknown_mode():
+def test_bond_compression_rejects_unknown_mode(cluster):
     with pytest.raises(ab.ABInputError, match="bond_compression"):
         ab.ForceField(MEDIA, bond_compression="both")
     p, r = cluster(n=20)

@@ -16,13 +16,6 @@ K = 0.4        # MPa
 V = 3.0e-5     # mm^3 per agent
 
 
-def cluster(n=150, seed=7, box=0.09, r=0.015, spread=0.0):
-    rng = np.random.default_rng(seed)
-    p = rng.uniform(0, box, (n, 3))
-    rad = r * (1 + spread * rng.uniform(-1, 1, n))
-    return p, rad
-
-
 def poisson_block(box=0.3, r=0.015, seed=3):
     p = ab.seed_poisson_disc(None, [0, 0, 0], [box, box, box], ab.default_min_distance(r), seed=seed)
     return p, np.full(len(p), r)
@@ -36,8 +29,8 @@ def deformed(p, seed=1, amp=0.003):
 
 
 @pytest.mark.parametrize("spread", [0.0, 0.3])
-def test_public_api_matches_reference(spread):
-    p0, r = cluster(spread=spread)
+def test_public_api_matches_reference(spread, cluster):
+    p0, r = cluster(n=150, seed=7, box=0.09, spread=spread)
     b = ab.build_bonds(p0, r, 1.3)
     p = deformed(p0)
     rest = 1.01 * (r[b[:, 0]] + r[b[:, 1]])
@@ -55,9 +48,9 @@ def test_public_api_matches_reference(spread):
 
 @pytest.mark.parametrize("spread,rest_mode", [(0.0, "initial"), (0.0, "contact"), (0.3, "initial"),
                                               (0.3, "contact")])
-def test_tissue_kernels_match_reference(spread, rest_mode):
+def test_tissue_kernels_match_reference(spread, rest_mode, cluster):
     """General kernel (spread radii) and uniform fast path, both rest-length modes."""
-    p, r = cluster(n=200, box=0.1, spread=spread)
+    p, r = cluster(n=200, seed=7, box=0.1, spread=spread)
     t = ab.make_tissue(p, r, cutoff=1.3, rest_length=rest_mode)
     t.positions[:] = deformed(t.reference)
     t.invalidate()
@@ -73,7 +66,7 @@ def test_tissue_kernels_match_reference(spread, rest_mode):
     assert np.abs(sv - sr).max() <= 1e-12 * np.abs(sr).max()
 
 
-def test_force_is_minus_energy_gradient():
+def test_force_is_minus_energy_gradient(cluster):
     p0, r = cluster(n=60, box=0.06, spread=0.2, seed=5)
     b = ab.build_bonds(p0, r, 1.3)
     p = deformed(p0, amp=0.002)
@@ -95,10 +88,10 @@ def test_force_is_minus_energy_gradient():
             assert abs(-gv - fv[i, a]) <= 1e-6 * np.abs(fv).max()
 
 
-def test_volumetric_forces_exert_no_torque():
+def test_volumetric_forces_exert_no_torque(cluster):
     """U is rotation invariant: the volumetric forces carry no net torque (thread
     determinism and zero net force: test_ab_kernels)."""
-    p, r = cluster(n=2000, box=0.25, spread=0.2)
+    p, r = cluster(n=2000, seed=7, box=0.25, spread=0.2)
     t = ab.make_tissue(p, r, cutoff=1.3, rest_length="initial")
     t.positions[:] = deformed(t.reference)
     t.invalidate()
@@ -167,14 +160,14 @@ def test_images_take_their_sources_coefficients():
     assert np.any(q[:im.n_real] != 0)
 
 
-def test_input_checks():
+def test_input_checks(cluster):
     with pytest.raises(ab.ABInputError, match="volume_modulus"):
         ab.ForceField(COEF, volume_modulus=-1.0, agent_volume=V)
     with pytest.raises(ab.ABInputError, match="agent_volume"):
         ab.ForceField(COEF, volume_modulus=K)
     with pytest.raises(ab.ABInputError, match="volume_modulus"):
         ab.ForceField(COEF, volume_modulus=float("nan"), agent_volume=V)
-    p, r = cluster(n=20)
+    p, r = cluster(n=20, seed=7, box=0.09)
     with pytest.raises(ab.ABInputError, match="agent_volume"):
         ab.interaction_forces(p, r, np.zeros((0, 2), int), COEF, volume_modulus=K, agent_volume=0.0)
     with pytest.raises(ab.ABInputError, match="reference_positions"):

@@ -6,18 +6,8 @@ import pytest
 import scipy.sparse as sp
 
 from coupling import CouplingError, apply_operator, build_interpolation, interpolation_operator
-from coupling.meshes import box_hex_mesh, tube_hex_mesh
+from coupling.meshes import box_hex_mesh
 from coupling.trilinear import map_to_physical
-
-
-def distorted_box(seed=0, shape=(4, 3, 5), amplitude=0.25):
-    nodes, cells = box_hex_mesh((0, 0, 0), (4.0, 3.0, 5.0), shape)
-    rng = np.random.default_rng(seed)
-    return nodes + rng.uniform(-amplitude, amplitude, nodes.shape), cells
-
-
-def small_tube():
-    return tube_hex_mesh(2.0, 1.26, 2.32, n_r=3, n_theta=12, n_x=4)
 
 
 def random_points_in_cells(nodes, cells, n, rng, lo=0.0, hi=1.0):
@@ -45,7 +35,7 @@ def sevenfold(U8, xi):
 
 
 @pytest.mark.parametrize("mesh", ["distorted", "tube"])
-def test_affine_field_is_exact_on_any_hex(mesh):
+def test_affine_field_is_exact_on_any_hex(mesh, distorted_box, small_tube):
     nodes, cells = distorted_box(seed=11) if mesh == "distorted" else small_tube()
     rng = np.random.default_rng(12)
     A = rng.normal(size=(3, 3))
@@ -57,7 +47,7 @@ def test_affine_field_is_exact_on_any_hex(mesh):
 
 
 @pytest.mark.parametrize("mesh", ["distorted", "tube"])
-def test_random_trilinear_field_in_xi_matches_sevenfold_interpolation(mesh):
+def test_random_trilinear_field_in_xi_matches_sevenfold_interpolation(mesh, distorted_box, small_tube):
     nodes, cells = distorted_box(seed=13) if mesh == "distorted" else small_tube()
     rng = np.random.default_rng(14)
     U = rng.normal(size=(nodes.shape[0], 3))
@@ -88,7 +78,7 @@ def test_trilinear_polynomial_in_x_on_nonuniform_cuboids():
     assert np.abs(W @ f(nodes) - f(p)).max() < 1e-12
 
 
-def test_operator_structure():
+def test_operator_structure(small_tube):
     nodes, cells = small_tube()
     rng = np.random.default_rng(16)
     cell, xi, p = random_points_in_cells(nodes, cells, 1000, rng)
@@ -104,7 +94,7 @@ def test_operator_structure():
     assert np.abs(Wn.toarray() - np.eye(nodes.shape[0])).max() < 1e-12
 
 
-def test_fast_paths_equal_scipy_product():
+def test_fast_paths_equal_scipy_product(distorted_box):
     nodes, cells = distorted_box(seed=17)
     rng = np.random.default_rng(18)
     _, _, p = random_points_in_cells(nodes, cells, 20000, rng)
@@ -157,7 +147,7 @@ def test_removed_snap_distance_keyword_names_snap_tolerance():
         interpolation_operator(nodes, cells, p, snap_distance=1e-3)
 
 
-def test_mesh_and_agents_that_do_not_overlap():
+def test_mesh_and_agents_that_do_not_overlap(small_tube):
     nodes, cells = small_tube()
     agents = np.random.default_rng(20).uniform(10, 11, (300, 3))
     with pytest.raises(CouplingError, match="the FE mesh and the agents do not overlap"):

@@ -6,20 +6,8 @@ import pytest
 
 from coupling import CellLocator, CouplingError, locate, require_inside
 from coupling.locate_reference import locate_reference
-from coupling.meshes import box_hex_mesh, tube_hex_mesh
+from coupling.meshes import box_hex_mesh
 from coupling.trilinear import map_to_physical
-
-
-def distorted_box(seed=0, shape=(4, 3, 5), amplitude=0.25):
-    """Box mesh with every node moved randomly by up to amplitude × the spacing (the
-    faces become non-planar, the maps non-affine)."""
-    nodes, cells = box_hex_mesh((0, 0, 0), (4.0, 3.0, 5.0), shape)
-    rng = np.random.default_rng(seed)
-    return nodes + rng.uniform(-amplitude, amplitude, nodes.shape), cells
-
-
-def small_tube():
-    return tube_hex_mesh(2.0, 1.26, 2.32, n_r=3, n_theta=12, n_x=4)
 
 
 def forward(nodes, cells, cell, xi):
@@ -27,7 +15,7 @@ def forward(nodes, cells, cell, xi):
 
 
 @pytest.mark.parametrize("mesh", ["distorted", "tube"])
-def test_interior_points_recover_cell_and_xi(mesh):
+def test_interior_points_recover_cell_and_xi(mesh, distorted_box, small_tube):
     nodes, cells = distorted_box() if mesh == "distorted" else small_tube()
     rng = np.random.default_rng(1)
     cell = rng.integers(0, cells.shape[0], 3000)
@@ -44,7 +32,7 @@ def _lowest_cell_with_nodes(cells, node_set):
 
 
 @pytest.mark.parametrize("mesh", ["distorted", "tube"])
-def test_faces_edges_nodes_go_to_lowest_index_cell(mesh):
+def test_faces_edges_nodes_go_to_lowest_index_cell(mesh, distorted_box, small_tube):
     nodes, cells = distorted_box(seed=2) if mesh == "distorted" else small_tube()
     rng = np.random.default_rng(3)
     loc = CellLocator(nodes, cells)
@@ -68,7 +56,7 @@ def test_faces_edges_nodes_go_to_lowest_index_cell(mesh):
     assert checked == 75
 
 
-def test_every_node_is_found_in_its_lowest_cell():
+def test_every_node_is_found_in_its_lowest_cell(distorted_box):
     nodes, cells = distorted_box(seed=4)
     c, x = locate(nodes, cells, nodes)
     expected = np.array([np.flatnonzero((cells == n).any(axis=1))[0] for n in range(nodes.shape[0])])
@@ -93,7 +81,7 @@ def test_points_just_outside_get_minus_one():
     assert (c >= 0).all()
 
 
-def test_tube_points_outside_faceted_wall_and_in_lumen():
+def test_tube_points_outside_faceted_wall_and_in_lumen(small_tube):
     nodes, cells = small_tube()
     rng = np.random.default_rng(6)
     t = rng.uniform(0, 2 * np.pi, 500)
@@ -112,7 +100,7 @@ def test_tube_points_outside_faceted_wall_and_in_lumen():
     assert c[0] >= 0 and c[1] == -1 and c[2] >= 0
 
 
-def test_numba_kernel_matches_numpy_reference():
+def test_numba_kernel_matches_numpy_reference(distorted_box):
     nodes, cells = distorted_box(seed=7, shape=(3, 3, 3))
     rng = np.random.default_rng(8)
     lo, hi = nodes.min(axis=0) - 0.3, nodes.max(axis=0) + 0.3
@@ -131,7 +119,7 @@ def test_numba_kernel_matches_numpy_reference():
     assert np.abs(x1[ok] - x2[ok]).max() < 1e-12
 
 
-def test_periodic_seam_of_full_tube():
+def test_periodic_seam_of_full_tube(small_tube):
     nodes, cells = small_tube()
     rng = np.random.default_rng(9)
     t = rng.uniform(-1e-3, 1e-3, 400)  # around θ = 0
@@ -205,7 +193,7 @@ def test_require_inside_messages():
     require_inside(np.array([0, 1]), pts)  # all inside: no error
 
 
-def test_snap_projects_points_just_outside_onto_nearest_cell():
+def test_snap_projects_points_just_outside_onto_nearest_cell(small_tube):
     nodes, cells = small_tube()
     loc = CellLocator(nodes, cells)
     rng = np.random.default_rng(10)

@@ -8,26 +8,19 @@ import numpy as np
 import pytest
 
 from multiscale import pipeline
-from multiscale.exact_history import exact_tube_history
 from multiscale.geometry import geometry_from_scene
-from multiscale.scene import load_scene
 
 pytestmark = pytest.mark.slow  # the agent chain end to end (Numba kernels, a few thousand FIRE steps)
 
 
 @pytest.fixture(scope="module")
-def scene():
-    return load_scene("coarse", ["agents.radius_mm=0.12", "coupling.max_iterations=3000",
-                                 "output.items=['summary','fe_history','bins','table','agents_h5']"])
+def scene(coarse_exact_scene):
+    return coarse_exact_scene
 
 
 @pytest.fixture(scope="module")
-def history(scene):
-    g, m = scene["geometry"], scene["mesh"]
-    return exact_tube_history([0.0354], g["length_mm"], g["inner_radius_mm"], g["outer_radius_mm"],
-                              scene["loading"]["pressure_kpa"] * 1e-3, scene["loading"]["ends"],
-                              n_radial=m["n_radial"], n_circumferential=m["n_circumferential"],
-                              n_axial=m["n_axial"], load_steps=scene["loading"]["load_steps"])
+def history(coarse_exact_history):
+    return coarse_exact_history
 
 
 def test_steps_give_typed_results_that_fit_together(scene, history):
