@@ -37,6 +37,7 @@ def test_virial_matches_numpy_reference(cluster):
     assert np.allclose(ab.virial_pressure(s), -np.trace(s, axis1=1, axis2=2) / 3)
 
 
+@pytest.mark.slow
 def test_force_is_minus_energy_gradient(cluster):
     p, r = cluster(n=60, box=0.06, spread=0.2, seed=5)
     b = ab.build_bonds(p, r, 1.3)
@@ -119,6 +120,7 @@ def test_characteristic_force_is_isr3d_definition():
     assert ab.characteristic_force(field, r) == pytest.approx(max(fh, fb), rel=1e-14)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spread", [0.0, 0.3])
 def test_bond_compression_matches_reference_and_energy(spread, cluster):
     """bond_compression "odd": bonds shorter than their rest length push, with the odd

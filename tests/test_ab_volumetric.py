@@ -66,6 +66,7 @@ def test_tissue_kernels_match_reference(spread, rest_mode, cluster):
     assert np.abs(sv - sr).max() <= 1e-12 * np.abs(sr).max()
 
 
+@pytest.mark.slow
 def test_force_is_minus_energy_gradient(cluster):
     p0, r = cluster(n=60, box=0.06, spread=0.2, seed=5)
     b = ab.build_bonds(p0, r, 1.3)

@@ -22,6 +22,7 @@ def _run(tmp_path, *args):
     return out, json.loads(out.read_text())
 
 
+@pytest.mark.slow
 def test_quick_agent_stages_structure(tmp_path):
     out, res = _run(tmp_path, "--stages", ",".join(AGENT))
     assert out.with_suffix(".md").exists() and out.with_suffix(".png").exists()
@@ -49,6 +50,7 @@ def test_quick_agent_stages_structure(tmp_path):
     assert "| seeding |" in md and "target" in md
 
 
+@pytest.mark.slow
 def test_quick_fe_and_study_structure(tmp_path):
     out, res = _run(tmp_path, "--stages", "fe_newton", "--fe-solvers", "lagged_lu,mumps@500")
     fe = res["stages"]["fe_newton"]

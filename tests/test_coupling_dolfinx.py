@@ -36,11 +36,16 @@ def function_space(mesh):
         return dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (3,)))
 
 
-def bb_tree(mesh):
-    try:
-        return dolfinx.geometry.BoundingBoxTree(mesh, mesh.topology.dim)
-    except AttributeError:
-        return dolfinx.geometry.bb_tree(mesh, mesh.topology.dim)
+def colliding_cells(mesh, pts):
+    """dolfinx's own point location: the cells that contain each point (dolfinx 0.5 builds
+    ``BoundingBoxTree(mesh, dim)`` and ``compute_collisions``; 0.9 ``bb_tree`` and
+    ``compute_collisions_points``)."""
+    g = dolfinx.geometry
+    if hasattr(g, "bb_tree"):
+        cand = g.compute_collisions_points(g.bb_tree(mesh, mesh.topology.dim), pts)
+    else:
+        cand = g.compute_collisions(g.BoundingBoxTree(mesh, mesh.topology.dim), pts)
+    return g.compute_colliding_cells(mesh, cand, pts)
 
 
 def test_interpolation_matches_dolfinx_point_evaluation():
@@ -71,9 +76,7 @@ def test_interpolation_matches_dolfinx_point_evaluation():
     t = rng.uniform(0, 2 * np.pi, M)
     pts = np.stack([rng.uniform(0, L, M), r * np.cos(t), r * np.sin(t)], axis=1)
 
-    tree = bb_tree(mesh)
-    cand = dolfinx.geometry.compute_collisions(tree, pts)
-    colliding = dolfinx.geometry.compute_colliding_cells(mesh, cand, pts)
+    colliding = colliding_cells(mesh, pts)
     first = np.array([colliding.links(i)[0] for i in range(M)], dtype=np.int32)
     ref = u.eval(pts, first)
 

@@ -41,7 +41,7 @@ def test_uniaxial_response():
 
 
 def write_csv(path, lam, sig, header="stretch,stress_mpa"):
-    rows = [header] + [f"{a!r},{b!r}" for a, b in zip(lam, sig)]
+    rows = [header] + [f"{float(a)!r},{float(b)!r}" for a, b in zip(lam, sig)]  # plain reprs on numpy 1 and 2
     path.write_text("\n".join(rows) + "\n")
     return path
 
