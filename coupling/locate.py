@@ -6,9 +6,11 @@ trilinear map, so curved (non-affine) cells such as annular sectors of a tube ar
 
 Search: a uniform background grid of cell bounding boxes (bin size = median cell extent per
 axis) gives the candidate cells of a point in ascending cell index; a Numba kernel inverts
-them in turn and keeps the first whose ξ is in [−xi_tol, 1+xi_tol]³. Points on shared faces,
-edges and nodes therefore go to the lowest-index cell holding them (deterministic), with ξ
-clipped to [0,1]³. Points outside every cell get cell −1.
+them in turn and keeps the first whose ξ is in [0,1]³ up to round-off (1e-13), else the one
+whose ξ lies least outside [0,1]³ within xi_tol (ties: lowest index). Points on shared
+faces, edges and nodes therefore go to the lowest-index cell holding them (deterministic),
+a point just inside a cell (within xi_tol of a face shared with a lower-index cell) to that
+cell, with ξ clipped to [0,1]³. Points outside every cell get cell −1.
 
 Policy for points just outside (e.g. agents seeded on the boundary of a faceted tube):
 :meth:`CellLocator.snap` projects each of them onto the nearest cell (closest point of the

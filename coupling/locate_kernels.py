@@ -2,8 +2,9 @@
 
 * :func:`count_bins` / :func:`fill_bins`: a uniform background grid whose bins list the
   cells whose (slightly inflated) bounding box overlaps them, in ascending cell index.
-* :func:`locate_kernel`: for every point, the lowest-index candidate cell whose Newton
-  inverse ξ lies in [−tol, 1+tol]³ (ξ then clipped to [0,1]³), else cell −1.
+* :func:`locate_kernel`: for every point, the candidate cell whose Newton inverse ξ lies
+  farthest inside [−tol, 1+tol]³ (the lowest index among those inside [0,1]³ up to
+  round-off; ξ then clipped to [0,1]³), else cell −1.
 
 The plain-NumPy reference is :mod:`coupling.locate_reference`.
 """
@@ -17,6 +18,8 @@ NEWTON_STEP_TOL = 1e-13
 #: Newton iterates are kept inside [−XI_CLAMP, 1+XI_CLAMP]³ so that points outside a
 #: cell cannot send the iteration far from it.
 XI_CLAMP = 1.0
+#: a ξ this close to [0,1]³ (max norm) counts as inside: Newton's round-off on a shared face
+XI_ROUNDOFF = 1e-13
 
 
 @njit(cache=True)
@@ -153,6 +156,12 @@ def newton_inverse(nodes, cell_nodes, px, py, pz):
     return False, a, b, c
 
 
+@njit(cache=True, inline="always")
+def xi_violation(a, b, c):
+    """How far ξ = (a, b, c) lies outside [0,1]³ (max norm; 0 inside)."""
+    return max(0.0, -a, a - 1.0, -b, b - 1.0, -c, c - 1.0)
+
+
 @njit(cache=True, parallel=True)
 def locate_kernel(nodes, cells, box_lo, box_hi, origin, inv_h, nb, ptr, items, points, xi_tol, cell_out, xi_out):
     """Locate every point (M,3) mm: cell_out (M,) int64 (−1 when outside), xi_out (M,3).
@@ -161,9 +170,13 @@ def locate_kernel(nodes, cells, box_lo, box_hi, origin, inv_h, nb, ptr, items, p
     nb (3,) int describe the background grid, ptr (n_bins+1,) / items its CSR cell lists
     (:func:`count_bins`, :func:`fill_bins`); xi_tol is the tolerance in ξ.
 
-    Candidates are the cells of the point's bin, in ascending index; the first whose bounding
-    box holds the point and whose converged Newton inverse lies in [−xi_tol, 1+xi_tol]³ wins
-    (deterministic tie-break on shared faces, edges and nodes: lowest cell index). ξ is
+    Candidates are the cells of the point's bin, in ascending index; among those whose
+    bounding box holds the point and whose converged Newton inverse lies in
+    [−xi_tol, 1+xi_tol]³, the one whose ξ lies farthest inside wins: the first whose
+    violation (distance of ξ outside [0,1]³, max norm) is at most XI_ROUNDOFF, else the one
+    with the smallest violation (ties: lowest cell index). So a point on a shared face,
+    edge or node goes to the lowest-index cell holding it, and a point just inside a cell
+    goes to that cell rather than to a lower-index neighbour it lies just outside of. ξ is
     clipped to [0,1]³."""
     M = points.shape[0]
     for m in prange(M):
@@ -183,6 +196,7 @@ def locate_kernel(nodes, cells, box_lo, box_hi, origin, inv_h, nb, ptr, items, p
         bj = int(fj)
         bk = int(fk)
         b = (bi * nb[1] + bj) * nb[2] + bk
+        best = xi_tol + 1.0  # violation of the best candidate so far (none yet)
         for q in range(ptr[b], ptr[b + 1]):
             e = items[q]
             if (px < box_lo[e, 0] or px > box_hi[e, 0] or py < box_lo[e, 1] or py > box_hi[e, 1]
@@ -191,11 +205,14 @@ def locate_kernel(nodes, cells, box_lo, box_hi, origin, inv_h, nb, ptr, items, p
             ok, a, bb, c = newton_inverse(nodes, cells[e], px, py, pz)
             if not ok:
                 continue
-            lo = -xi_tol
-            hi = 1.0 + xi_tol
-            if a >= lo and a <= hi and bb >= lo and bb <= hi and c >= lo and c <= hi:
+            v = xi_violation(a, bb, c)
+            if v <= XI_ROUNDOFF:
+                v = 0.0
+            if v <= xi_tol and v < best:
+                best = v
                 cell_out[m] = e
                 xi_out[m, 0] = min(max(a, 0.0), 1.0)
                 xi_out[m, 1] = min(max(bb, 0.0), 1.0)
                 xi_out[m, 2] = min(max(c, 0.0), 1.0)
-                break
+                if v == 0.0:
+                    break

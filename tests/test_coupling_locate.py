@@ -217,3 +217,44 @@ def test_snap_projects_points_just_outside_onto_nearest_cell(small_tube):
     back = forward(nodes, cells, c2[:100], x2[:100])
     assert np.allclose(np.linalg.norm(back - p[:100], axis=1), d[:100], atol=1e-12)
     assert np.abs(x2[:100, 1] - 1.0).max() < 1e-9
+
+
+def _thin_band_points(nodes, cells, n, rng):
+    """Points inside a cell within 1e-13..1e-9 (log-uniform, in ξ) of one of its faces that
+    is shared with another cell. → (cell (n,), ξ (n,3), points (n,3) mm)."""
+    face_nodes = {}
+    for e in range(cells.shape[0]):
+        for axis in range(3):
+            for side in (0, 1):
+                ks = [k for k in range(8) if ((k >> axis) & 1) == side]
+                face_nodes.setdefault(frozenset(cells[e, ks].tolist()), []).append((e, axis, side))
+    interior = [owners for owners in face_nodes.values() if len(owners) == 2]
+    picks = rng.integers(0, len(interior), n)
+    cell = np.empty(n, dtype=np.int64)
+    xi = rng.uniform(0.05, 0.95, (n, 3))
+    depth = 10.0 ** rng.uniform(-13, -9, n)
+    depth[: n // 4] = rng.uniform(0, 1e-12, n // 4)  # the band within 1e-12 of the face
+    for i, f in enumerate(picks):
+        e, axis, side = interior[f][rng.integers(0, 2)]
+        cell[i] = e
+        xi[i, axis] = depth[i] if side == 0 else 1.0 - depth[i]
+    return cell, xi, forward(nodes, cells, cell, xi)
+
+
+@pytest.mark.parametrize("implementation", [locate, locate_reference])
+def test_points_just_inside_an_interior_face_keep_their_cell(implementation, distorted_box):
+    """A point inside cell A within 1e-13..1e-9 (in ξ) of a face shared with a lower-index
+    cell B is not given to B with ξ clipped: the trilinear interpolation of a nodal field at
+    the located (cell, ξ) equals the exact value in A to 1e-12."""
+    nodes, cells = distorted_box(seed=11)
+    rng = np.random.default_rng(12)
+    cell, xi, points = _thin_band_points(nodes, cells, 2000, rng)
+    field = rng.uniform(-1.0, 1.0, (nodes.shape[0], 3))  # nodal values, O(1)
+    exact = map_to_physical(field[cells[cell]], xi)
+    c, x = implementation(nodes, cells, points)
+    assert (c >= 0).all()
+    assert np.abs(map_to_physical(field[cells[c]], x) - exact).max() <= 1e-12
+    assert np.abs(forward(nodes, cells, c, x) - points).max() <= 1e-12
+    # beyond the round-off reach (1e-13 in the neighbour's ξ) every point keeps its cell
+    deep = np.abs(xi - np.clip(xi, 1e-12, 1 - 1e-12)).max(axis=1) == 0
+    assert deep.sum() > 1000 and np.array_equal(c[deep], cell[deep])
