@@ -9,10 +9,12 @@ Layout (units mm, MPa):
 * ``/steps/pressure_mpa`` (S,) lumen pressure, MPa
 * ``/steps/displacement`` (S,N,3) nodal displacement, mm
 * ``/steps/inner_radius_mm``, ``/steps/outer_radius_mm`` (S,)
-* ``/cells/stress`` (E,3,3) final Cauchy stress at cell centres, MPa
+* ``/cells/stress`` (E,3,3) final Cauchy stress at cell centres, MPa; all NaN when the FE
+  code gave none (a history made by ``multiscale import-fe`` from displacements only)
 * ``/cells/centre_deformed`` (E,3) deformed cell centres, mm
 * root attributes ``units``, ``ends``, ``sector``, ``pressure_mpa``, ``material``, ``scene``
-  (JSON strings; ``scene`` holds the FE settings of the run) and ``package_version``.
+  (JSON strings; ``scene`` holds the FE settings of the run), ``package_version`` and, for an
+  imported history, ``source`` (the files it was converted from).
 
 ``FEHistory.stress_cylindrical`` (E,3) [circumferential, radial, axial], MPa, is not stored:
 ``read_fe_history`` derives it from ``/cells/stress`` at ``/cells/centre_deformed``
@@ -32,7 +34,7 @@ from .cylindrical import cylindrical_components
 from .errors import CouplingError
 
 JSON_ATTRS = ("material", "scene")            # JSON documents
-PLAIN_ATTRS = ("units", "ends", "sector", "pressure_mpa")  # plain strings / numbers
+PLAIN_ATTRS = ("units", "ends", "sector", "pressure_mpa", "source")  # plain strings / numbers
 
 
 @dataclass
@@ -52,6 +54,11 @@ class FEHistory:
     centre_deformed: np.ndarray
     attrs: dict = field(default_factory=dict)
     package_version: str = ""
+
+    @property
+    def has_stress(self) -> bool:
+        """False when the file holds no FE cell stress (``/cells/stress`` all NaN)."""
+        return not bool(np.isnan(self.stress).all())
 
     @property
     def n_steps(self) -> int:
@@ -97,6 +104,8 @@ def _check(arrays: dict, path) -> None:
     if E and (cells.min() < 0 or cells.max() >= N):
         raise CouplingError(f"{path}: /mesh/cells refers to node indices outside [0, {N})")
     for name, arr in arrays.items():
+        if name == "stress" and np.isnan(arr).all():
+            continue  # no FE stress given
         if name != "cells" and not np.all(np.isfinite(arr)):
             raise CouplingError(f"{path}: {_DATASETS[name]} holds NaN or infinite values")
     u0 = np.abs(arrays["displacement"][0]).max()

@@ -4,6 +4,8 @@
     multiscale calibrate fe|agents ...      (see `multiscale calibrate fe --help`)
     multiscale scenes                       (list the built-in scenes)
     multiscale keys                         (every scene key, unit and default: docs/scene-keys.md)
+    multiscale import-fe SOURCE... --out FE_HISTORY.h5 [--pressure-kpa LIST | --times-are-kpa]
+                                            (an FE history made elsewhere, docs/coupling.md)
 
 Bad input ends with one line `multiscale: error: ...` on stderr and exit status 2;
 numerical trouble with exit status 3. Nothing written earlier is touched by a failed run.
@@ -19,6 +21,7 @@ from mpi4py import MPI
 from .calibrate import agents_main, fe_main
 from .dryrun import describe
 from .errors import reporting_errors
+from .import_fe import convert
 from .pipeline import run_staged
 from .scene import builtin_scenes, load_scene, scene_keys_document
 
@@ -43,7 +46,24 @@ def _parser() -> argparse.ArgumentParser:
     cal.add_argument("rest", nargs=argparse.REMAINDER)
     sub.add_parser("scenes", help="list the built-in scenes")
     sub.add_parser("keys", help="print every scene key with unit and default (docs/scene-keys.md)")
+    _import_fe_parser(sub)
     return p
+
+
+def _import_fe_parser(sub) -> None:
+    imp = sub.add_parser("import-fe", help="convert an FE displacement history made elsewhere into fe_history.h5",
+                         description="SOURCE: one .xdmf or .pvd time series, .vtu files in load order, or a "
+                         "mesh file followed by one .csv displacement file per step (docs/coupling.md).")
+    imp.add_argument("sources", nargs="+", type=Path, metavar="SOURCE")
+    imp.add_argument("--out", required=True, type=Path, help="the FE history file to write (.h5)")
+    when = imp.add_mutually_exclusive_group(required=True)
+    when.add_argument("--pressure-kpa", metavar="LIST", help="lumen pressure of every source step, kPa, comma-separated")
+    when.add_argument("--times-are-kpa", action="store_true", help="the time series' times are the pressures in kPa")
+    imp.add_argument("--ends", choices=["fixed", "free"], default=None,
+                     help="end condition of the FE model (default: from u_x at the end planes; checked)")
+    imp.add_argument("--displacement-name", default="displacement", help="nodal displacement field (mm)")
+    imp.add_argument("--stress-name", default="stress", help="cell Cauchy stress field (MPa), if any")
+    imp.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
 
 
 def _run(args) -> int:
@@ -88,6 +108,11 @@ def _command(args) -> int:
         return 0
     if args.command == "keys":
         print(scene_keys_document(), end="")
+        return 0
+    if args.command == "import-fe":
+        print(convert(args.sources, args.out, pressure_kpa=args.pressure_kpa, times_are_kpa=args.times_are_kpa,
+                      ends=args.ends, displacement_name=args.displacement_name, stress_name=args.stress_name,
+                      overwrite=args.overwrite))
         return 0
     return 1
 

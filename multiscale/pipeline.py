@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import resource
+import shutil
 import time
 from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
@@ -29,6 +30,7 @@ from . import __version__, outdir
 from .atomic import atomic_path, write_json, write_text
 from .binning import COMPONENTS, BinGrid, compare_bins
 from .bond_parameters import bond_parameters
+from .errors import SceneError
 from .fe_settings import fe_settings
 from .geometry import WallGeometry, geometry_from_scene
 from .report import table_markdown, write_bins_csv, write_heatmaps
@@ -130,7 +132,10 @@ def run_scene(scene: dict, stage: Path, comm=None, progress: bool = True) -> dic
     """Run the whole scene into `stage` (an empty folder); return the summary dict."""
     comm = MPI.COMM_WORLD if comm is None else comm
     t_start = time.perf_counter()
-    fe = run_fe(scene, stage, comm, progress)
+    if scene["coupling"]["fe_history"]:
+        fe = imported_fe(scene, stage, comm)
+    else:
+        fe = run_fe(scene, stage, comm, progress)
     summary, failure = None, None
     if comm.rank == 0:
         try:
@@ -174,6 +179,70 @@ def run_fe(scene: dict, stage: Path, comm, progress: bool) -> FEResult:
     (The one call of the FE model: its settings come from the scene here.)"""
     blocks = fe_models.run_pressurization(fe_settings(scene), stage, comm=comm, progress=progress)
     return FEResult(material=blocks["material"], fe=blocks["fe"], history_path=stage / "fe_history.h5")
+
+
+#: output items that need the FE cell stress (an imported history may have none)
+FE_STRESS_ITEMS = ANALYSIS_ITEMS
+#: relative tolerance of the scene's geometry against an imported history's mesh
+GEOMETRY_RTOL = 1e-6
+
+
+def imported_fe(scene: dict, stage: Path, comm) -> FEResult:
+    """The FE stage replaced by the history file named by coupling.fe_history: read and
+    checked against the scene (`check_history_against_scene`) on every rank, copied into
+    stage/fe_history.h5 by rank 0 (removed at the end unless the output asks for it)."""
+    t0 = time.perf_counter()
+    source = Path(scene["coupling"]["fe_history"])
+    try:
+        history = coupling.read_fe_history(source)
+    except coupling.CouplingError as exc:
+        raise SceneError(f"coupling.fe_history: {exc}") from None
+    check_history_against_scene(scene, history, source)
+    if comm.rank == 0:
+        shutil.copyfile(source, stage / "fe_history.h5")
+    comm.barrier()
+    material = history.attrs.get("material") or {"source": str(source)}
+    fe = {"cells": int(history.cells.shape[0]), "nodes": int(history.nodes.shape[0]),
+          "dofs": int(3 * history.nodes.shape[0]), "load_steps": int(history.n_steps - 1),
+          "inner_radius_mm": float(history.inner_radius_mm[-1]),
+          "outer_radius_mm": float(history.outer_radius_mm[-1]),
+          "pressure_mpa": float(history.pressure_mpa[-1]), "ends": history.attrs.get("ends"),
+          "sector": history.attrs.get("sector"), "has_stress": history.has_stress,
+          "imported_from": str(source.resolve()), "history": "fe_history.h5",
+          "wall_s": time.perf_counter() - t0}
+    return FEResult(material=material, fe=fe, history_path=stage / "fe_history.h5")
+
+
+def check_history_against_scene(scene: dict, history, source: Path) -> None:
+    """SceneError naming the first scene key that contradicts an imported FE history:
+    geometry.length_mm / inner_radius_mm / outer_radius_mm (x extent, least and largest
+    distance of the reference nodes from the axis, to GEOMETRY_RTOL), geometry.sector,
+    loading.ends, loading.pressure_kpa (the last step's, to 1e-9), and output items the
+    history cannot give (fe_xdmf; the analysis items without FE cell stress). The mesh,
+    material, solver keys and loading.load_steps are the file's and not checked."""
+    g, load, items = scene["geometry"], scene["loading"], scene["output"]["items"]
+    r0 = np.hypot(history.nodes[:, 1], history.nodes[:, 2])
+    found = {"geometry.length_mm": float(np.ptp(history.nodes[:, 0])),
+             "geometry.inner_radius_mm": float(r0.min()), "geometry.outer_radius_mm": float(r0.max())}
+    for key, value in found.items():
+        want = g[key.split(".")[1]]
+        if abs(value - want) > GEOMETRY_RTOL * want:
+            raise SceneError(f"{key} = {want} disagrees with coupling.fe_history {source} ({value:.9g} mm "
+                             "in its reference mesh); set it to the file's value")
+    for key, value in (("geometry.sector", history.attrs.get("sector")), ("loading.ends", history.attrs.get("ends"))):
+        want = g["sector"] if key == "geometry.sector" else load["ends"]
+        if value is not None and value != want:
+            raise SceneError(f"{key} = {want!r} disagrees with coupling.fe_history {source} ({value!r})")
+    p_kpa = float(history.pressure_mpa[-1]) * 1e3
+    if abs(p_kpa - load["pressure_kpa"]) > 1e-9 * max(p_kpa, 1e-300):
+        raise SceneError(f"loading.pressure_kpa = {load['pressure_kpa']} disagrees with coupling.fe_history "
+                         f"{source} (last step at {p_kpa:.9g} kPa); set it to the file's value")
+    if "fe_xdmf" in items:
+        raise SceneError("output.items: fe_xdmf needs the FE stage, which coupling.fe_history replaces; leave it out")
+    no_stress = sorted(set(items) & FE_STRESS_ITEMS)
+    if not history.has_stress and no_stress:
+        raise SceneError(f"output.items: {', '.join(no_stress)} need the FE cell stress, which coupling.fe_history "
+                         f"{source} does not hold; leave them out (the run then gives the radii only)")
 
 
 def min_distance(scene: dict) -> float:

@@ -172,6 +172,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
                               *_int_range(1, 10**8)),
         "lumen_depth_mm": Key(0.0, float, "mm", "Agents within this depth of the lumen are fixed "
                               "after driving; 0 means one agent diameter.", _nonneg, ">= 0"),
+        "fe_history": Key("", str, "-", "An FE history file (fe_history.h5, e.g. from `multiscale "
+                          "import-fe`) that drives the agents instead of the FE stage; empty runs the FE. "
+                          "Its mesh, material and load steps are taken from the file; geometry.*, "
+                          "loading.ends and loading.pressure_kpa must agree with it (docs/coupling.md)."),
         "mirror_ends": Key(False, bool, "-", "Mirror the agents across the two end planes "
                            "(x' = 2 x_end - x) instead of fixing the end agents axially, so a short "
                            "slab models the mid-length of a long tube; only with loading.ends = "
