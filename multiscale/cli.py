@@ -4,6 +4,7 @@
     multiscale calibrate fe|agents ...      (see `multiscale calibrate fe --help`)
     multiscale scenes                       (list the built-in scenes)
     multiscale keys                         (every scene key, unit and default: docs/scene-keys.md)
+    multiscale inspect OUT                  (a run's summary, warnings and provenance)
     multiscale import-fe SOURCE... --out FE_HISTORY.h5 [--pressure-kpa LIST | --times-are-kpa]
                                             (an FE history made elsewhere, docs/coupling.md)
 
@@ -22,6 +23,7 @@ from .calibrate import agents_main, fe_main
 from .dryrun import describe
 from .errors import reporting_errors
 from .import_fe import convert
+from .provenance import provenance_lines, read_run_summary
 from .pipeline import run_staged
 from .scene import builtin_scenes, load_scene, scene_keys_document
 
@@ -47,6 +49,8 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser("scenes", help="list the built-in scenes")
     sub.add_parser("keys", help="print every scene key with unit and default (docs/scene-keys.md)")
     _import_fe_parser(sub)
+    ins = sub.add_parser("inspect", help="print a run's summary, warnings and provenance")
+    ins.add_argument("out", type=Path, metavar="OUT", help="a run's output folder")
     return p
 
 
@@ -97,6 +101,18 @@ def _print_summary(summary: dict, out: Path) -> None:
               f"robust {s['robust_inaccuracy_pct']:.1f} %")
 
 
+def _inspect(out: Path) -> int:
+    summary = read_run_summary(out)
+    _print_summary(summary, out.resolve())
+    drive = (summary.get("ab") or {}).get("drive") or {}
+    if "converged" in drive:
+        print(f"  final equilibration converged: {drive['converged']}")
+    for warning in summary.get("warnings", []):
+        print(f"  warning: {warning}")
+    print("\n".join(provenance_lines(summary)))
+    return 0
+
+
 def _command(args) -> int:
     if args.command == "run":
         return _run(args)
@@ -109,6 +125,8 @@ def _command(args) -> int:
     if args.command == "keys":
         print(scene_keys_document(), end="")
         return 0
+    if args.command == "inspect":
+        return _inspect(args.out)
     if args.command == "import-fe":
         print(convert(args.sources, args.out, pressure_kpa=args.pressure_kpa, times_are_kpa=args.times_are_kpa,
                       ends=args.ends, displacement_name=args.displacement_name, stress_name=args.stress_name,

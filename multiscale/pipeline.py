@@ -33,6 +33,7 @@ from .bond_parameters import bond_parameters
 from .errors import SceneError
 from .fe_settings import fe_settings
 from .geometry import WallGeometry, geometry_from_scene
+from .provenance import RESOLVED_SCENE, provenance, provenance_footer, utc_now, write_resolved_scene
 from .report import table_markdown, write_bins_csv, write_heatmaps
 
 #: agents snapped onto a symmetry plane keep this x min_distance from each other
@@ -167,11 +168,22 @@ def run_agents(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: 
     summary = assemble_summary(scene, fe, planes, seeded, bonded, driven, measured, write_s)
     summary["wall_s"] = time.perf_counter() - t_start
     summary["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    record_provenance(scene, stage, summary, utc_now(summary["wall_s"]))
     if "fe_history" not in items:
         fe.history_path.unlink(missing_ok=True)
     if "summary" in items:
         write_json(stage / "summary.json", summary)
     return summary
+
+
+def record_provenance(scene: dict, stage: Path, summary: dict, started_utc: str) -> None:
+    """summary["provenance"] (`multiscale.provenance`), scene.resolved.toml in `stage` and
+    the provenance footer line under table.md (when written)."""
+    summary["provenance"] = provenance(summary, scene, started_utc, MPI.COMM_WORLD.size)
+    write_resolved_scene(stage / RESOLVED_SCENE, scene)
+    table = stage / "table.md"
+    if table.is_file():
+        write_text(table, table.read_text().rstrip("\n") + "\n\n" + provenance_footer(summary) + "\n")
 
 
 def run_fe(scene: dict, stage: Path, comm, progress: bool) -> FEResult:

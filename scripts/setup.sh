@@ -37,7 +37,7 @@ for name in ["numpy", "scipy", "numba", "llvmlite", "h5py", "meshio", "matplotli
     except md.PackageNotFoundError:
         pass
 PY
-if ! .venv/bin/python -c "import multiscale, pyvista" 2>/dev/null; then
+if ! .venv/bin/python -c "import multiscale, pyvista, tomli_w" 2>/dev/null; then
     .venv/bin/python -m pip install -q --no-build-isolation -c "$constraints" -e ".[vtk]"
 fi
 # A PyPI h5py in the venv would shadow Debian's (built on dolfinx's HDF5) and crash after

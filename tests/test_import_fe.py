@@ -234,6 +234,13 @@ def _run(scene_args, out):
     return json.loads((out / "summary.json").read_text())
 
 
+def _table(out):
+    """table.md without its provenance footer (which names the run's time and command)."""
+    text = (out / "table.md").read_text()
+    assert "_Provenance:" in text
+    return text.split("_Provenance:")[0]
+
+
 @pytest.mark.slow
 def test_round_trip_of_our_fe_output_gives_identical_agent_tables(tmp_path, monkeypatch):
     """Coarse scene with the FE stage -> export its history as XDMF, VTU series and mesh +
@@ -252,7 +259,7 @@ def test_round_trip_of_our_fe_output_gives_identical_agent_tables(tmp_path, monk
         assert main(["import-fe", *map(str, files), "--out", str(history), *args]) == 0
         _assert_same_history(coupling.read_fe_history(history), original, radii_exact=True)
         summary = _run(["--set", f"coupling.fe_history='{history}'"], tmp_path / name)
-        assert (tmp_path / name / "table.md").read_text() == (tmp_path / "fe" / "table.md").read_text(), name
+        assert _table(tmp_path / name) == _table(tmp_path / "fe"), name
         assert summary["stress"] == fe_summary["stress"], name
         assert summary["ab"]["agents"] == fe_summary["ab"]["agents"]
         assert summary["fe"]["imported_from"] == str(history)
