@@ -31,7 +31,9 @@ def convert(sources: list[Path], out: Path, *, pressure_kpa: str | None = None, 
     """Convert ``sources`` into the FE history file ``out``; returns a one-paragraph account
     (steps, pressures, radii, ends, whether cell stress was found)."""
     out = Path(out)
-    if out.exists() and (out.is_dir() or not overwrite):
+    if out.is_dir():
+        raise OutputError(f"--out {out} is a folder; give the FE history file to write (e.g. {out / 'fe_history.h5'})")
+    if out.exists() and not overwrite:
         raise OutputError(f"--out {out} already exists; choose another file or pass --overwrite")
     history = import_fe(sources, parse_pressures(pressure_kpa), times_are_kpa, ends,
                         displacement_name, stress_name)

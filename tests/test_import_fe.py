@@ -195,6 +195,12 @@ def test_bad_sources_exit_2_naming_file_and_step(exact_history, tmp_path, capsys
     assert "--pressure-kpa has 2 values for 3 steps" in _cli_error(
         capsys, ["import-fe", *map(str, vtus), "--out", out, "--pressure-kpa", "1,2"])
     assert not (tmp_path / "h.h5").exists()
+    # the output: a folder, or an existing file without --overwrite
+    assert "is a folder" in _cli_error(capsys, ["import-fe", *map(str, vtus), "--out", str(tmp_path),
+                                                "--pressure-kpa", kpa])
+    (tmp_path / "h.h5").write_text("old")
+    assert "already exists" in _cli_error(capsys, ["import-fe", *map(str, vtus), "--out", out, "--pressure-kpa", kpa])
+    assert (tmp_path / "h.h5").read_text() == "old"
 
 
 def test_history_without_stress_gives_radii_only(exact_history, tmp_path):
