@@ -270,3 +270,15 @@ def test_round_trip_of_our_fe_output_gives_identical_agent_tables(tmp_path, monk
         assert summary["ab"]["agents"] == fe_summary["ab"]["agents"]
         assert summary["fe"]["imported_from"] == str(history)
         assert (tmp_path / name / "fe_history.h5").is_file()  # the coarse scene asks for it
+
+
+def test_run_with_a_missing_or_contradicting_history_stops_before_any_work(exact_history, tmp_path, capsys):
+    out = str(tmp_path / "out")
+    line = _cli_error(capsys, ["run", "coarse", "--out", out, "--no-progress",
+                               "--set", f"coupling.fe_history='{tmp_path / 'missing.h5'}'"])
+    assert line.startswith("multiscale: error: coupling.fe_history: FE history file") and "does not exist" in line
+    coupling.write_fe_history(tmp_path / "h.h5", exact_history)
+    line = _cli_error(capsys, ["run", "coarse", "--out", out, "--no-progress", "--set", "loading.ends='free'",
+                               "--set", f"coupling.fe_history='{tmp_path / 'h.h5'}'"])
+    assert line.startswith("multiscale: error: loading.ends = 'free' disagrees with coupling.fe_history")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["h.h5"]  # no output folder, no staging left
