@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import brentq
+from scipy.optimize import brentq, minimize_scalar
 
 from .material import dW_dI1
 
@@ -110,6 +110,21 @@ def _solve_ri(c, Ri, Ro, P, lz, n=None):
     return brentq(f, lo, hi, xtol=1e-15, rtol=4 * np.finfo(float).eps, maxiter=500)
 
 
+def _zero_axial_force_stretch(g):
+    """The axial stretch lz with g(lz) = 0 (the axial force of the free-ended tube), found
+    from lz = 1 by bracketing in 3 % steps, then Brent; ValueError outside [0.01, 100]."""
+    g1 = g(1.0)
+    if g1 == 0.0:
+        return 1.0
+    step = 0.97 if g1 > 0 else 1.03
+    a, b = 1.0, step
+    while np.sign(g(b)) == np.sign(g1):
+        a, b = b, b * step
+        if not 1e-2 < b < 1e2:
+            raise ValueError("no axial stretch gives zero axial force")
+    return brentq(g, min(a, b), max(a, b), xtol=1e-15, rtol=4 * np.finfo(float).eps, maxiter=500)
+
+
 def solve_inflation(coefficients, inner_radius, outer_radius, pressure, ends="fixed", n=None):
     """(ri, ro, lz) of the inflated tube; see the module docstring."""
     c = _check(coefficients, inner_radius, outer_radius, ends)
@@ -123,18 +138,7 @@ def solve_inflation(coefficients, inner_radius, outer_radius, pressure, ends="fi
         def g(lz):
             ri = _solve_ri(c, Ri, Ro, P, lz, n)
             return axial_force(c, Ri, Ro, ri, lz, P, n)
-        g1 = g(1.0)
-        if g1 == 0.0:
-            lz = 1.0
-        else:
-            step = 0.97 if g1 > 0 else 1.03
-            a, b = 1.0, step
-            while np.sign(g(b)) == np.sign(g1):
-                a, b = b, b * step
-                if not 1e-2 < b < 1e2:
-                    raise ValueError("no axial stretch gives zero axial force")
-            lz = brentq(g, min(a, b), max(a, b), xtol=1e-15, rtol=4 * np.finfo(float).eps,
-                        maxiter=500)
+        lz = _zero_axial_force_stretch(g)
         ri = _solve_ri(c, Ri, Ro, P, lz, n)
     return ri, _outer(Ri, Ro, ri, lz), lz
 
@@ -188,3 +192,50 @@ def through_wall_stress(coefficients, inner_radius, outer_radius, pressure, ends
     szz = srr + 2.0 * wp * (lz * lz - lr * lr)
     return {"radial": srr, "circumferential": stt, "axial": szz,
             "inner": ri, "outer": ro, "axial_stretch": lz}
+
+
+def _free_end_stretch(c, Ri, Ro, ri):
+    """Axial stretch lz at which the open tube with lumen radius ri carries no axial force
+    (ends "free"), or NaN when no stretch in [0.01, 100] does."""
+    try:
+        return _zero_axial_force_stretch(
+            lambda lz: axial_force(c, Ri, Ro, ri, lz, lumen_pressure(c, Ri, Ro, ri, lz)))
+    except ValueError:
+        return float("nan")
+
+
+def _path_pressure(c, Ri, Ro, ends, stretch):
+    """Lumen pressure (MPa) of the equilibrium path at lumen stretch ri / Ri = `stretch`."""
+    ri = stretch * Ri
+    lz = 1.0 if ends == "fixed" else _free_end_stretch(c, Ri, Ro, ri)
+    return lumen_pressure(c, Ri, Ro, ri, lz) if math.isfinite(lz) else float("nan")
+
+
+def limit_pressure(coefficients, Ri, Ro, ends, max_stretch=1e3):
+    """The largest lumen pressure (MPa) an inflated state of the incompressible tube carries.
+
+    The pressure along the inflation path (lumen stretch ri / Ri from 1 up to `max_stretch`)
+    is sampled on a geometric grid. An interior maximum (a limit point) is refined with
+    scipy's bounded Brent. A pressure still rising at the end of the path is either levelling
+    off -- its increments over the last three grid decades shrink, as the neo-Hookean tube's
+    P -> 2 C10 ln(Ro / Ri) (fixed ends) does -- and its supremum is extrapolated (Aitken's
+    delta-squared on stretches max/100, max/10, max: ~1e-9 relative for neo-Hookean), or
+    growing without bound (the stiffening terms C_i0, i >= 2): math.inf. Above the returned
+    pressure the tube has no inflated equilibrium, so no FE load stepping can converge.
+
+    coefficients: C_i0 (MPa); Ri < Ro reference radii (mm); ends "fixed" or "free".
+    """
+    c = _check(coefficients, Ri, Ro, ends)
+    stretches = np.geomspace(1.0 + 1e-6, max_stretch, 241)
+    p = np.array([_path_pressure(c, Ri, Ro, ends, s) for s in stretches])
+    k = int(np.argmax(np.where(np.isfinite(p), p, -np.inf)))
+    if k < len(p) - 1:
+        lo, hi = stretches[max(k - 1, 0)], stretches[k + 1]
+        best = minimize_scalar(lambda s: -_path_pressure(c, Ri, Ro, ends, s), bounds=(lo, hi),
+                               method="bounded", options={"xatol": 1e-10 * hi})
+        return float(max(p[k], -best.fun))
+    p1, p2, p3 = (_path_pressure(c, Ri, Ro, ends, max_stretch / f) for f in (100.0, 10.0, 1.0))
+    d1, d2 = p2 - p1, p3 - p2
+    if not (np.isfinite(d1) and np.isfinite(d2)) or d2 >= 0.5 * d1:
+        return math.inf
+    return float(p3 - d2 * d2 / (d2 - d1))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -56,9 +57,22 @@ def write_text(path: str | os.PathLike, text: str, fsync: bool = False) -> None:
                 os.fsync(fh.fileno())
 
 
+def json_safe(data):
+    """`data` with every NaN or infinite float replaced by None (JSON has no NaN)."""
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    if isinstance(data, dict):
+        return {k: json_safe(v) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [json_safe(v) for v in data]
+    return data
+
+
 def write_json(path: str | os.PathLike, data, fsync: bool = False) -> None:
-    """Write `data` as indented JSON (a trailing newline) to `path` atomically."""
-    write_text(path, json.dumps(data, indent=2, sort_keys=False) + "\n", fsync=fsync)
+    """Write `data` as indented JSON (a trailing newline) to `path` atomically; NaN and
+    infinities are written as null, so that strict JSON readers accept every file."""
+    text = json.dumps(json_safe(data), indent=2, sort_keys=False, allow_nan=False)
+    write_text(path, text + "\n", fsync=fsync)
 
 
 def write_json_and_markdown(folder: str | os.PathLike, stem: str, data, markdown: str) -> None:

@@ -1,12 +1,16 @@
 """The `multiscale` command.
 
-    multiscale run [SCENE] --out DIR [--set section.key=value ...] [--overwrite] [--dry-run]
+    multiscale run [SCENE] --out DIR [--set section.key=value ...] [--overwrite]
+                   [--allow-unconverged] [--force]
+    multiscale run [SCENE] --dry-run [--set ...]     (sizes, memory, time; no --out needed)
     multiscale calibrate fe|agents ...      (see `multiscale calibrate fe --help`)
     multiscale scenes                       (list the built-in scenes)
     multiscale keys                         (every scene key, unit and default: docs/scene-keys.md)
 
 Bad input ends with one line `multiscale: error: ...` on stderr and exit status 2;
-numerical trouble with exit status 3. Nothing written earlier is touched by a failed run.
+numerical trouble, or a result that fails a check (`multiscale.checks`), with exit status 3;
+Ctrl-C with 130, SIGTERM with 143 (multiscale.errors). Nothing written earlier is touched by
+a failed run. The failures and their lines are catalogued in docs/extremes.md.
 """
 from __future__ import annotations
 
@@ -17,8 +21,9 @@ from pathlib import Path
 from mpi4py import MPI
 
 from .calibrate import agents_main, fe_main
-from .dryrun import describe
-from .errors import reporting_errors
+from .checks import check_memory
+from .dryrun import describe, estimate
+from .errors import OutputError, install_sigterm_handler, prepare_agreement, reporting_errors
 from .pipeline import run_staged
 from .scene import builtin_scenes, load_scene, scene_keys_document
 
@@ -30,15 +35,25 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a scene (FE -> agents -> coupling -> analysis)")
     run.add_argument("scene", nargs="?", default=None,
                      help="scene TOML file or built-in scene name (default: the embedded default)")
-    run.add_argument("--out", required=True, type=Path, help="output folder")
+    run.add_argument("--out", type=Path, help="output folder (required unless --dry-run)")
     run.add_argument("--set", dest="overrides", action="append", default=[],
                      metavar="SECTION.KEY=VALUE", help="override a scene key (repeatable)")
     run.add_argument("--overwrite", action="store_true",
-                     help="replace an earlier run in --out (swapped in only when complete)")
+                     help="replace an earlier run's output in --out (swapped in only when complete; "
+                          "a folder that is not a run output is never replaced)")
+    run.add_argument("--allow-unconverged", action="store_true",
+                     help="keep a result that fails a check (not converged, distorted elements, "
+                          "agents too coarse): marked in summary.json 'warnings' and table.md")
+    run.add_argument("--force", action="store_true",
+                     help="run even when the memory estimate exceeds the memory available")
     run.add_argument("--dry-run", action="store_true",
                      help="print what the scene will model (sizes, memory, time) and stop")
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
-    cal = sub.add_parser("calibrate", help="fit material or bond coefficients", add_help=False)
+    cal = sub.add_parser("calibrate", help="fit material or bond coefficients", add_help=False,
+                         usage="multiscale calibrate {fe,agents} [--help | OPTIONS]",
+                         description="multiscale calibrate fe --help and multiscale calibrate agents "
+                                     "--help list the options of each.")
+    cal.add_argument("-h", "--help", action="help", help="show this help message and exit")
     cal.add_argument("model", choices=["fe", "agents"])
     cal.add_argument("rest", nargs=argparse.REMAINDER)
     sub.add_parser("scenes", help="list the built-in scenes")
@@ -53,8 +68,12 @@ def _run(args) -> int:
         if comm.rank == 0:
             print(describe(scene))
         return 0
+    if args.out is None:
+        raise OutputError("--out: an output folder is required (or --dry-run)")
+    check_memory(scene, args.force)
     out = args.out.resolve()
-    summary = run_staged(scene, out, args.overwrite, comm=comm, progress=not args.no_progress)
+    summary = run_staged(scene, out, args.overwrite, comm=comm, progress=not args.no_progress,
+                         allow_unconverged=args.allow_unconverged)
     if comm.rank == 0:
         _print_summary(summary, out)
     return 0
@@ -84,7 +103,7 @@ def _command(args) -> int:
         calibrate = fe_main if args.model == "fe" else agents_main
         return calibrate(args.rest) or 0
     if args.command == "scenes":
-        print("\n".join(builtin_scenes()))
+        print(scenes_table())
         return 0
     if args.command == "keys":
         print(scene_keys_document(), end="")
@@ -92,10 +111,23 @@ def _command(args) -> int:
     return 1
 
 
+def scenes_table() -> str:
+    """The built-in scenes, one a line: name, FE cells, agents, estimated time (dry-run)."""
+    lines = [f"{'scene':15s} {'FE cells':>9s} {'agents':>11s} {'estimate':>9s}"]
+    for name in builtin_scenes():
+        e = estimate(load_scene(name))
+        seconds = (e["fe_seconds"] or 0) + e["ab_seconds"]
+        lines.append(f"{name:15s} {e['fe']['cells'] or '-':>9} {e['agents']:>11,} {seconds:>8.0f}s")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = _parser().parse_args(argv)
-    return reporting_errors("multiscale", lambda: _command(args))
+    install_sigterm_handler()
+    comm = MPI.COMM_WORLD
+    prepare_agreement(comm)
+    return reporting_errors("multiscale", lambda: _command(args), comm)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,10 @@
 
 Sizes are exact for the structured tube (cells, nodes, dofs) and estimates for the agents
 (the paper's density scaled by (0.015 mm / radius)^3, and the bonds per agent measured on
-seeded tissue). Times and memory come from the measured rates in `results/cost_model.json`
+seeded tissue at the default bond cutoff 1.5, scaled by (cutoff / 1.5)^3 -- the neighbours
+within the cutoff sphere -- and capped at bonding every other agent). The agents' time grows
+with the bonds (`BOND_SHARE` of it at the default cutoff) and their memory by
+`BYTES_PER_BOND` for each bond beyond the default; the (x, r) bins add `BYTES_PER_BIN`. Times and memory come from the measured rates in `results/cost_model.json`
 (written by `python -m multiscale.experiments.cost_model` from measured runs: times and
 memory scale linearly with dofs and agents, as the benchmarks show) when it exists, otherwise
 from `DEFAULT_RATES` below: rough budgets, stated as such in the output.
@@ -16,6 +19,16 @@ from pathlib import Path
 from ab_models import image_depth
 
 from .geometry import expected_agents, geometry_from_scene
+from .scene import needs_agents, needs_bins
+
+#: the bond cutoff the measured bonds per agent belong to (the default)
+RATES_CUTOFF = 1.5
+#: share of the agents' time that scales with the bond count (force and virial loops)
+BOND_SHARE = 0.5
+#: bytes per bond beyond the measured ones: two int64 ends, rest length, CSR both ways
+BYTES_PER_BOND = 48.0
+#: bytes per (x, r) bin: FE and AB means (3 components) and counts, with temporaries
+BYTES_PER_BIN = 200.0
 
 # Rough budgets, used only until results/cost_model.json holds measured rates.
 DEFAULT_RATES = {
@@ -65,21 +78,38 @@ def expected_images(scene: dict, agents: int) -> int:
     return int(round(agents / geometry_from_scene(scene).wall_volume() * area * depth))
 
 
+def expected_bins(scene: dict) -> int:
+    """(x, r) bins of the reference wall at edge analysis.bin_mm (0 without analysis)."""
+    if not needs_bins(scene):
+        return 0
+    g, size = scene["geometry"], scene["analysis"]["bin_mm"]
+    thickness = g["outer_radius_mm"] - g["inner_radius_mm"]
+    return max(1, round(g["length_mm"] / size)) * max(1, round(thickness / size))
+
+
 def estimate(scene: dict) -> dict:
     r = _rates()
     fe = fe_size(scene)
-    agents = expected_agents(scene)
-    images = expected_images(scene, agents)
-    bonds = int(agents * r["bonds_per_agent"])
+    with_agents = needs_agents(scene)
+    agents = expected_agents(scene) if with_agents else 0
+    images = expected_images(scene, agents) if with_agents else 0
+    measured_bonds = r["bonds_per_agent"]
+    bonds_per_agent = min(measured_bonds * (scene["agents"]["bond_cutoff"] / RATES_CUTOFF) ** 3,
+                          0.5 * max(agents + images - 1, 0))
+    bonds = int(agents * bonds_per_agent)
+    bins = expected_bins(scene)
     items = scene["output"]["items"]
     steps = scene["loading"]["load_steps"]
     fe_s = None
     if fe["dofs"]:
         fe_s = fe["dofs"] * r["fe_seconds_per_newton_per_dof"] * r["newton_iterations_per_step"] * steps
-    ab_s = (agents + images) * r["ab_seconds_per_agent"]
-    mem = r.get("base_bytes", 0.0) + (agents + images) * r["bytes_per_agent"]
-    return {"fe": fe, "agents": agents, "images": images, "bonds": bonds, "load_steps": steps,
-            "outputs": items, "fe_seconds": fe_s, "ab_seconds": ab_s,
+    bond_factor = 1 - BOND_SHARE + BOND_SHARE * bonds_per_agent / measured_bonds
+    ab_s = (agents + images) * r["ab_seconds_per_agent"] * bond_factor
+    extra_bonds = max(bonds_per_agent - measured_bonds, 0.0) * (agents + images)
+    mem = (r.get("base_bytes", 0.0) + (agents + images) * r["bytes_per_agent"]
+           + extra_bonds * BYTES_PER_BOND + bins * BYTES_PER_BIN)
+    return {"fe": fe, "agents": agents, "images": images, "bonds": bonds, "bins": bins,
+            "load_steps": steps, "outputs": items, "fe_seconds": fe_s, "ab_seconds": ab_s,
             "memory_gib": mem / 2**30, "rates_from": r["source"]}
 
 
@@ -92,9 +122,10 @@ def describe(scene: dict) -> str:
              f"  FE         {fe['cells']} hex cells, {fe['nodes']} nodes, {fe['dofs']} dofs, "
              f"{e['load_steps']} load steps to {scene['loading']['pressure_kpa']} kPa, ends "
              f"{scene['loading']['ends']}",
-             f"  agents     ~{e['agents']:,} of radius {scene['agents']['radius_mm']} mm, "
-             f"~{e['bonds']:,} bonds, seeding {scene['agents']['seeding']}"
-             + (f", ~{e['images']:,} mirror images" if e["images"] else ""),
+             (f"  agents     ~{e['agents']:,} of radius {scene['agents']['radius_mm']} mm, "
+              f"~{e['bonds']:,} bonds, seeding {scene['agents']['seeding']}"
+              + (f", ~{e['images']:,} mirror images" if e["images"] else "")
+              if e["agents"] else "  agents     none (output.items ask for the FE only)"),
              f"  outputs    {', '.join(e['outputs'])}",
              f"  estimate   FE ~{e['fe_seconds'] or 0:.0f} s, agents ~{e['ab_seconds']:.0f} s, "
              f"peak memory ~{e['memory_gib']:.2f} GiB (rates: {e['rates_from']})"]

@@ -1,27 +1,50 @@
 """The output folder of a run: staged, then swapped in whole.
 
-A run writes into a staging folder beside OUT. Only when every file is complete is the
-staging folder renamed onto OUT (an earlier OUT is moved aside first and removed after the
-swap). A run that fails or is killed leaves OUT exactly as it was.
+A run writes into a staging folder `.NAME.staging-TOKEN` beside OUT (TOKEN: the process id
+of rank 0). Only when every file is complete is the staging folder renamed onto OUT (an
+earlier OUT is moved aside to `.NAME.old-PID` first and removed after the swap). A run that
+fails or is killed leaves OUT exactly as it was.
+
+Every run output holds the marker file RUN_MARKER; `--overwrite` replaces only a folder
+that holds it (or an empty one), never any other folder. Staging and set-aside folders of
+processes that no longer run (killed runs) are removed by the next run into the same parent
+folder (`remove_stale`).
 """
 from __future__ import annotations
 
 import os
+import re
 import shutil
 from pathlib import Path
 
 from .errors import OutputError
 
-MARKERS = ("summary.json", "fe_history.h5")
+#: the file every run output holds: `--overwrite` replaces only folders that have it
+RUN_MARKER = ".multiscale-run"
+#: files that mark a folder as a run's output (RUN_MARKER; the others are written by the
+#: runs that the summary and FE history items ask for)
+MARKERS = (RUN_MARKER, "summary.json", "fe_history.h5")
+_LEFTOVER = re.compile(r"^\.(?P<name>.+)\.(?:staging|old)-(?P<pid>\d+)$")
+
+
+def is_run_output(folder: Path) -> bool:
+    """True when `folder` is a previous run's output (it holds RUN_MARKER)."""
+    return (Path(folder) / RUN_MARKER).is_file()
 
 
 def check_target(out: Path, overwrite: bool) -> None:
-    """Refuse an OUT that holds an earlier run unless `overwrite`."""
+    """Refuse an OUT that holds files unless `overwrite` and OUT is a run output."""
     if out.exists() and not out.is_dir():
         raise OutputError(f"--out {out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not overwrite:
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    if not overwrite:
         raise OutputError(f"--out {out} already holds files (an earlier run?); choose another "
                           "folder or pass --overwrite")
+    if not is_run_output(out):
+        raise OutputError(f"--out {out} holds files but is not the output of a multiscale run "
+                          f"(no {RUN_MARKER} file): --overwrite replaces only run outputs; "
+                          "choose another folder")
 
 
 def staging_path(out: Path, token: str) -> Path:
@@ -33,7 +56,35 @@ def make_staging(out: Path, token: str) -> Path:
     if stage.exists():
         shutil.rmtree(stage)
     stage.mkdir(parents=True)
+    (stage / RUN_MARKER).write_text("output of `multiscale run`: --overwrite may replace this folder\n")
     return stage
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale(parent: Path, keep: Path | None = None) -> list[Path]:
+    """Remove the staging (`.NAME.staging-PID`) and set-aside (`.NAME.old-PID`) folders in
+    `parent` whose process PID no longer runs; returns the folders removed."""
+    removed = []
+    if not parent.is_dir():
+        return removed
+    for path in sorted(parent.iterdir()):
+        match = _LEFTOVER.match(path.name)
+        if match is None or not path.is_dir() or path == keep or _alive(int(match["pid"])):
+            continue
+        if ".old-" in path.name and not (parent / match["name"]).exists():
+            continue  # killed between the two renames of `commit`: this is the only copy
+        shutil.rmtree(path, ignore_errors=True)
+        removed.append(path)
+    return removed
 
 
 def commit(stage: Path, out: Path) -> None:

@@ -25,19 +25,19 @@ import numpy as np
 from ab_models import symmetry
 from mpi4py import MPI
 
-from . import __version__, outdir
+from . import __version__, checks, outdir
 from .atomic import atomic_path, write_json, write_text
 from .binning import COMPONENTS, BinGrid, compare_bins
 from .bond_parameters import bond_parameters
 from .fe_settings import fe_settings
 from .geometry import WallGeometry, geometry_from_scene
 from .report import table_markdown, write_bins_csv, write_heatmaps
+from .errors import on_root
+from .scene import ANALYSIS_ITEMS, needs_agents
 
 #: agents snapped onto a symmetry plane keep this x min_distance from each other
 #: (`seed`; pairs from the two sides of the plane could otherwise nearly coincide)
 PLANAR_DISTANCE = 0.8
-#: output items that need the virial stress and the (x, r) bins
-ANALYSIS_ITEMS = frozenset({"virial", "bins", "table", "heatmaps", "agents_vtp"})
 
 
 @dataclass(frozen=True)
@@ -103,70 +103,114 @@ class Measured:
     analysis_s: float = 0.0
 
 
-def run_staged(scene: dict, out: Path, overwrite: bool = False, comm=None, progress: bool = True) -> dict:
+def run_staged(scene: dict, out: Path, overwrite: bool = False, comm=None, progress: bool = True,
+               allow_unconverged: bool = False) -> dict:
     """Run the scene into a staging folder beside `out` and swap it in only when complete
-    (`multiscale.outdir`); a failed run leaves `out` as it was. Returns the summary."""
+    (`multiscale.outdir`); a failed run leaves `out` as it was. The checks of
+    `multiscale.checks` stop a run whose result would be wrong (ResultCheckError) unless
+    `allow_unconverged`, which keeps it with summary["warnings"]. Returns the summary."""
     comm = MPI.COMM_WORLD if comm is None else comm
     out = Path(out).resolve()
-    outdir.check_target(out, overwrite)
-    token = comm.bcast(str(os.getpid()) if comm.rank == 0 else None, root=0)
-    stage = outdir.staging_path(out, token)
-    if comm.rank == 0:
-        outdir.make_staging(out, token)
-    comm.barrier()
+    verdict = checks.Verdict(allow_unconverged)
+    token = str(os.getpid()) if comm.rank == 0 else None
+    stage = on_root(comm, lambda: _prepare_output(scene, out, overwrite, token, verdict))
     try:
-        summary = run_scene(scene, stage, comm=comm, progress=progress)
+        summary = run_scene(scene, stage, comm=comm, progress=progress, verdict=verdict)
+        on_root(comm, lambda: outdir.commit(stage, out))
     except BaseException:
         if comm.rank == 0:
             outdir.discard(stage)
         raise
-    comm.barrier()
-    if comm.rank == 0:
-        outdir.commit(stage, out)
     return summary
 
 
-def run_scene(scene: dict, stage: Path, comm=None, progress: bool = True) -> dict:
-    """Run the whole scene into `stage` (an empty folder); return the summary dict."""
+def _prepare_output(scene: dict, out: Path, overwrite: bool, token: str, verdict) -> Path:
+    """Rank 0: check OUT and the scene, remove stale staging folders, make the staging one."""
+    outdir.check_target(out, overwrite)
+    checks.check_scene(scene, verdict)
+    for path in outdir.remove_stale(out.parent):
+        print(f"multiscale: removed {path}, left by a run that no longer runs", flush=True)
+    return outdir.make_staging(out, token)
+
+
+def run_scene(scene: dict, stage: Path, comm=None, progress: bool = True, verdict=None) -> dict:
+    """Run the whole scene into `stage` (an empty folder); return the summary dict. A scene
+    whose output.items need no agents (`multiscale.scene.needs_agents`) runs the FE alone."""
     comm = MPI.COMM_WORLD if comm is None else comm
+    verdict = checks.Verdict() if verdict is None else verdict
     t_start = time.perf_counter()
     fe = run_fe(scene, stage, comm, progress)
-    summary, failure = None, None
-    if comm.rank == 0:
-        try:
-            summary = run_agents(scene, stage, fe, progress, t_start)
-        except BaseException as exc:
-            failure = exc
     # The other ranks wait here for rank 0's agent part; they learn of its failure too.
-    summary = comm.bcast(summary if failure is None else None, root=0)
-    if failure is not None:
-        raise failure
-    if summary is None:
-        raise SystemExit(1)  # rank 0 failed and reports the error itself
+    return on_root(comm, lambda: _after_fe(scene, stage, fe, progress, t_start, verdict))
+
+
+def _after_fe(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: float, verdict) -> dict:
+    """Rank 0: check the FE history, run the agents when asked, write the summary."""
+    checks.check_fe_history(coupling.read_fe_history(fe.history_path), verdict)
+    if not needs_agents(scene):
+        return finish_summary(scene, stage, fe, fe_only_summary(scene, fe), t_start, verdict)
+    return run_agents(scene, stage, fe, progress, t_start, verdict)
+
+
+def fe_only_summary(scene: dict, fe: FEResult) -> dict:
+    """summary.json of a run without agents: the scene, geometry, material and FE blocks."""
+    g = scene["geometry"]
+    return {"scene": scene["name"], "package_version": __version__,
+            "geometry": {"length_mm": g["length_mm"], "inner_radius_mm": g["inner_radius_mm"],
+                         "outer_radius_mm": g["outer_radius_mm"], "sector": g["sector"]},
+            "material": fe.material, "fe": fe.fe}
+
+
+def finish_summary(scene: dict, stage: Path, fe: FEResult, summary: dict, t_start: float, verdict) -> dict:
+    """Add wall time, peak memory and the warnings (first key) to the summary; drop the FE
+    history when not asked for; write summary.json when asked for."""
+    items = set(scene["output"]["items"])
+    summary["wall_s"] = time.perf_counter() - t_start
+    summary["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    if verdict.warnings:
+        summary = {"warnings": list(verdict.warnings), **summary}
+    if "fe_history" not in items:
+        fe.history_path.unlink(missing_ok=True)
+    if "summary" in items:
+        write_json(stage / "summary.json", summary)
     return summary
 
 
-def run_agents(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: float) -> dict:
+def run_agents(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: float, verdict=None) -> dict:
     """Rank 0: the agent part of the data flow on the FE history, the files, the summary."""
+    verdict = checks.Verdict() if verdict is None else verdict
     items = set(scene["output"]["items"])
     history = coupling.read_fe_history(fe.history_path)
     t0 = time.perf_counter()
     geometry = geometry_from_scene(scene, (history.nodes[:, 0].min(), history.nodes[:, 0].max()))
     planes = geometry.symmetry_planes(scene["coupling"]["mirror_ends"])
     seeded = relax(scene, geometry, planes, history, seed(scene, geometry, planes, history), progress)
+    checks.check_convergence(stage_reports(seeded=seeded), verdict)  # each stage checked when done
     bonded = bond(scene, geometry, planes, seeded, progress)
+    checks.check_convergence(stage_reports(bonded=bonded), verdict)
     operator = locate(scene, history, bonded)
     driven = drive(scene, geometry, history, bonded, operator, progress)
+    checks.check_convergence(stage_reports(driven=driven), verdict)
     measured = measure(scene, geometry, history, driven, t0, analysis=bool(items & ANALYSIS_ITEMS))
-    write_s = write(scene, stage, items, bonded, measured)
+    if items & ANALYSIS_ITEMS:
+        checks.check_bins(measured.stress, verdict)
+    write_s = write(scene, stage, items, bonded, measured, verdict.warnings)
     summary = assemble_summary(scene, fe, planes, seeded, bonded, driven, measured, write_s)
-    summary["wall_s"] = time.perf_counter() - t_start
-    summary["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    if "fe_history" not in items:
-        fe.history_path.unlink(missing_ok=True)
-    if "summary" in items:
-        write_json(stage / "summary.json", summary)
-    return summary
+    return finish_summary(scene, stage, fe, summary, t_start, verdict)
+
+
+def stage_reports(seeded: Seeded | None = None, bonded: Bonded | None = None,
+                  driven: Driven | None = None) -> dict:
+    """The equilibration reports of the given agent stages as dicts (None: did not run)."""
+    reports = {}
+    if seeded is not None:
+        reports["the pre-equilibration of the seeded agents"] = _report_dict(seeded.relax_report)
+    if bonded is not None:
+        reports["the equilibration of the bonded agents"] = _report_dict(bonded.settle_report)
+    if driven is not None:
+        drive = _report_dict(driven.report)
+        reports["the final equilibration of the driven agents"] = drive and drive.get("equilibration")
+    return reports
 
 
 def run_fe(scene: dict, stage: Path, comm, progress: bool) -> FEResult:
@@ -342,7 +386,10 @@ def measure(scene: dict, geometry: WallGeometry, history, driven: Driven, t0: fl
                             (r_nodes.min(), r_nodes.max()), scene["analysis"]["bin_mm"])
     fe_mean, fe_count = grid.average(np.asarray(history.centre_deformed), np.asarray(history.stress_cylindrical))
     ab_mean, ab_count = grid.average(real.positions, ab_cyl, weights=share)
-    stress = compare_bins(fe_mean, ab_mean, fe_count, ab_count, scene["analysis"]["min_bin_count"])
+    try:
+        stress = compare_bins(fe_mean, ab_mean, fe_count, ab_count, scene["analysis"]["min_bin_count"])
+    except ValueError:
+        stress = None  # no bin holds both models: checks.check_bins stops the run (or warns)
     return Measured(tissue=real, radii=radii, ab_wall_s=ab_wall_s, virial=virial, ab_cylindrical=ab_cyl,
                     grid=grid, bins=(fe_mean, fe_count, ab_mean, ab_count), stress=stress,
                     analysis_s=time.perf_counter() - ta)
@@ -369,9 +416,10 @@ def surface_radii(scene: dict, geometry: WallGeometry, history, tissue, operator
             "ab_outer": ab_radius(fe_outer, geometry.near_outer(tissue.reference, depth))}
 
 
-def write(scene: dict, stage: Path, items: set, bonded: Bonded, measured: Measured) -> float:
-    """Write the asked-for result files into `stage`; returns the seconds the analysis files
-    (bins, table, heatmaps, agents.vtp) took."""
+def write(scene: dict, stage: Path, items: set, bonded: Bonded, measured: Measured,
+          warnings: list[str] = ()) -> float:
+    """Write the asked-for result files into `stage` (`warnings` head table.md); returns the
+    seconds the analysis files (bins, table, heatmaps, agents.vtp) took."""
     t0 = time.perf_counter()
     ends = scene["loading"]["ends"]
     if measured.stress is not None:
@@ -379,7 +427,8 @@ def write(scene: dict, stage: Path, items: set, bonded: Bonded, measured: Measur
         if "bins" in items:
             write_bins_csv(stage / "bins.csv", measured.grid, fe_mean, fe_count, ab_mean, ab_count)
         if "table" in items:
-            write_text(stage / "table.md", table_markdown(measured.stress, measured.radii, ends))
+            write_text(stage / "table.md", table_markdown(measured.stress, measured.radii, ends,
+                                                          scene["loading"]["pressure_kpa"], warnings))
         if "heatmaps" in items:
             write_heatmaps(stage / "heatmaps.png", measured.grid, fe_mean, ab_mean,
                            f"Binned intramural stress (MPa), {scene['name']}, ends {ends}")

@@ -19,10 +19,20 @@ PAPER = {
 }
 
 
-def table_markdown(stress: dict, radii: dict, ends: str) -> str:
-    """The comparison table of one BC case, with the paper's figures beside ours."""
+#: kPa per mmHg
+KPA_PER_MMHG = 0.133322
+
+
+def table_markdown(stress: dict, radii: dict, ends: str, pressure_kpa: float | None = None,
+                   warnings=()) -> str:
+    """The comparison table of one BC case, with the paper's figures beside ours; its title
+    names the lumen pressure (kPa), and `warnings` (a result kept with
+    --allow-unconverged) come first."""
     label = "ends constrained to the cross-sectional plane" if ends == "fixed" else "unconstrained ends"
-    lines = [f"### Intramural stress, FE vs AB, 100 mmHg, media, {label}", "",
+    pressure = "" if pressure_kpa is None else \
+        f"{pressure_kpa:g} kPa ({pressure_kpa / KPA_PER_MMHG:.0f} mmHg), "
+    lines = [f"**Warning: {'; '.join(warnings)}**", ""] if warnings else []
+    lines += [f"### Intramural stress, FE vs AB, {pressure}media, {label}", "",
              "| component | mean FE (MPa) | mean AB (MPa) | average inaccuracy | robust inaccuracy "
              "| paper FE | paper AB | paper inaccuracy |",
              "|---|---|---|---|---|---|---|---|"]

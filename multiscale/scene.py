@@ -24,6 +24,10 @@ from .errors import SceneError
 
 OUTPUT_ITEMS = ("summary", "fe_history", "fe_xdmf", "agents_h5", "agents_vtp", "virial",
                 "bins", "table", "heatmaps")
+#: output items of the FE alone: a scene that asks for nothing else runs no agents
+FE_ITEMS = frozenset({"summary", "fe_history", "fe_xdmf"})
+#: output items that need the virial stress and the (x, r) bins
+ANALYSIS_ITEMS = frozenset({"virial", "bins", "table", "heatmaps", "agents_vtp"})
 
 
 @dataclass(frozen=True)
@@ -120,8 +124,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                      *_int_range(1, 1000)),
     },
     "agents": {
-        "radius_mm": Key(0.015, float, "mm", "Agent (cell) radius; the paper's 0.015 mm gives "
-                         "~1.77M agents in its vessel.", _positive, "> 0"),
+        "radius_mm": Key(0.03, float, "mm", "Agent (cell) radius; the paper's 0.015 mm gives "
+                         "~1.77M agents in its vessel, the default 0.03 mm ~222k.", _positive, "> 0"),
         "min_distance_mm": Key(0.0, float, "mm", "Poisson-disc minimum distance; 0 derives it "
                                "from the radius to reach the paper's agent density.", _nonneg, ">= 0"),
         "seeding": Key("global", str, "-", "'global' (one Poisson-disc sample of the wall) or "
@@ -278,6 +282,16 @@ def _cross_checks(scene: dict) -> None:
     coeffs = scene["material"]["coefficients_mpa"]
     if coeffs and coeffs[0] <= 0:
         raise SceneError(f"material.coefficients_mpa: C10 = {coeffs[0]} must be > 0")
+
+
+def needs_agents(scene: dict) -> bool:
+    """True when the scene's output.items ask for anything beyond the FE (`FE_ITEMS`)."""
+    return not set(scene["output"]["items"]) <= FE_ITEMS
+
+
+def needs_bins(scene: dict) -> bool:
+    """True when the scene's output.items need the virial stress and the bins."""
+    return bool(set(scene["output"]["items"]) & ANALYSIS_ITEMS)
 
 
 def parse_override(text: str) -> tuple[str, str, Any]:

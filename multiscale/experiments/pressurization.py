@@ -18,7 +18,9 @@ from pathlib import Path
 from mpi4py import MPI
 
 from multiscale.atomic import write_json, write_text
-from multiscale.errors import reporting_errors
+from multiscale.checks import check_memory
+from multiscale.errors import (OutputError, install_sigterm_handler, on_root, prepare_agreement,
+                              reporting_errors)
 from multiscale.pipeline import run_staged
 from multiscale.report import table_markdown
 from multiscale.scene import load_scene
@@ -37,7 +39,8 @@ def report_markdown(summaries: dict[str, dict], title: str, out: Path | None = N
         radii = {"fe_inner": s["fe"]["inner_radius_mm"], "fe_outer": s["fe"]["outer_radius_mm"],
                  "ab_inner": s["ab"]["inner_radius_mm"], "ab_outer": s["ab"]["outer_radius_mm"]}
         if "stress" in s:
-            lines.append(table_markdown(s["stress"], radii, ends))
+            lines.append(table_markdown(s["stress"], radii, ends, 1e3 * s["fe"]["pressure_mpa"],
+                                        s.get("warnings", ())))
         lines += [f"Agents {s['ab']['agents']:,}, bonds {s['ab']['bonds']:,}; FE {s['fe']['cells']} "
                   f"cells, {s['fe']['dofs']} dofs, {s['fe']['newton_iterations']} Newton iterations; "
                   f"wall time FE {s['fe']['wall_s']:.1f} s, AB {s['ab']['wall_s']:.1f} s, "
@@ -55,29 +58,40 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("out/pressurization"))
     p.add_argument("--set", dest="overrides", action="append", default=[])
     p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--allow-unconverged", action="store_true",
+                   help="keep results that fail a check (marked in the report and summaries)")
+    p.add_argument("--force", action="store_true", help="run even when the memory estimate exceeds "
+                   "the memory available")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     comm = MPI.COMM_WORLD
+    install_sigterm_handler()
+    prepare_agreement(comm)
     cases = ["fixed", "free"] if args.ends == "both" else [args.ends]
-    summaries = {}
     t0 = time.perf_counter()
 
     def run_cases() -> int:
-        for ends in cases:
-            scene = scene_for(args.scale, ends, args.overrides)
-            summaries[ends] = run_staged(scene, args.out / ends, args.overwrite, comm, not args.no_progress)
+        if args.out.exists() and not args.out.is_dir():
+            raise OutputError(f"--out {args.out} exists and is not a folder")
+        scenes = {ends: scene_for(args.scale, ends, args.overrides) for ends in cases}
+        for scene in scenes.values():
+            check_memory(scene, args.force)
+        summaries = {ends: run_staged(scene, args.out / ends, args.overwrite, comm, not args.no_progress,
+                                      allow_unconverged=args.allow_unconverged)
+                     for ends, scene in scenes.items()}
+
+        def write_report() -> None:
+            pressure = scenes[cases[0]]["loading"]["pressure_kpa"]
+            title = f"Pressurisation to {pressure:g} kPa, scale '{args.scale}'"
+            write_text(args.out / "report.md", report_markdown(summaries, title, args.out))
+            write_json(args.out / "summaries.json", {"cases": summaries,
+                                                     "wall_s": time.perf_counter() - t0})
+            print((args.out / "report.md").read_text())
+
+        on_root(comm, write_report)
         return 0
 
-    status = reporting_errors("pressurization", run_cases)
-    if status:
-        return status
-    if comm.rank == 0:
-        title = f"Pressurisation to 100 mmHg, scale '{args.scale}'"
-        write_text(args.out / "report.md", report_markdown(summaries, title, args.out))
-        write_json(args.out / "summaries.json", {"cases": summaries,
-                                                 "wall_s": time.perf_counter() - t0})
-        print((args.out / "report.md").read_text())
-    return 0
+    return reporting_errors("pressurization", run_cases, comm)
 
 
 if __name__ == "__main__":
