@@ -183,12 +183,13 @@ def check_scene(scene: dict, verdict: Verdict) -> None:
 
 
 def check_convergence(stages: dict, verdict: Verdict) -> None:
-    """Fail for every stage report (name -> dict or None) whose "converged" is false."""
-    for name, report in stages.items():
+    """Fail for every stage (name -> (report dict or None, its tolerance key)) whose report
+    says "converged": false."""
+    for name, (report, tolerance) in stages.items():
         if report is not None and report.get("converged") is False:
-            verdict.fail(f"{name} did not converge: max residual force ratio {report.get('max_force_ratio', float('nan')):.3g} "
-                         f"after {report.get('iterations')} iterations; raise coupling.max_iterations "
-                         "(or loosen the tolerance)")
+            verdict.fail(f"{name} did not converge: max residual force ratio "
+                         f"{report.get('max_force_ratio', float('nan')):.3g} after {report.get('iterations')} "
+                         f"iterations; raise coupling.max_iterations (or loosen {tolerance})")
 
 
 def check_bins(stress: dict | None, verdict: Verdict) -> None:
@@ -222,6 +223,7 @@ def check_memory(scene: dict, force: bool) -> None:
     need = estimate(scene)["memory_gib"] * 2**30
     have = available_memory_bytes()
     if need > have and not force:
-        raise ResourceError(f"the scene needs ~{need / 2**30:.3g} GiB (multiscale run --dry-run), "
-                            f"{have / 2**30:.3g} GiB are available: make it smaller (larger agents.radius_mm, "
-                            "fewer mesh cells) or pass --force to try anyway")
+        raise ResourceError(f"the scene needs ~{need / 2**30:.3g} GiB (the --dry-run estimate), "
+                            f"{have / 2**30:.3g} GiB are available: make it smaller (larger agents.radius_mm "
+                            "or analysis.bin_mm, smaller agents.bond_cutoff, fewer mesh cells) or pass --force "
+                            "to try anyway")

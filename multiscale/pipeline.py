@@ -201,15 +201,19 @@ def run_agents(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: 
 
 def stage_reports(seeded: Seeded | None = None, bonded: Bonded | None = None,
                   driven: Driven | None = None) -> dict:
-    """The equilibration reports of the given agent stages as dicts (None: did not run)."""
+    """The equilibration reports of the given agent stages as dicts (None: did not run),
+    each with the scene key of its tolerance (`checks.check_convergence`)."""
     reports = {}
     if seeded is not None:
-        reports["the pre-equilibration of the seeded agents"] = _report_dict(seeded.relax_report)
+        reports["the pre-equilibration of the seeded agents"] = (_report_dict(seeded.relax_report),
+                                                                 "agents.seed_equilibrium_tol")
     if bonded is not None:
-        reports["the equilibration of the bonded agents"] = _report_dict(bonded.settle_report)
+        reports["the equilibration of the bonded agents"] = (_report_dict(bonded.settle_report),
+                                                             "agents.seed_equilibrium_tol")
     if driven is not None:
         drive = _report_dict(driven.report)
-        reports["the final equilibration of the driven agents"] = drive and drive.get("equilibration")
+        reports["the final equilibration of the driven agents"] = (drive and drive.get("equilibration"),
+                                                                   "coupling.equilibrium_tol")
     return reports
 
 

@@ -122,8 +122,9 @@ def test_det_f_at_the_gauss_points_is_exact_and_distorted_elements_fail():
 
 
 def test_an_unconverged_stage_fails_or_is_kept_as_a_warning(capsys):
-    reports = {"the final equilibration": {"converged": False, "iterations": 10, "max_force_ratio": 0.5}}
-    with pytest.raises(ResultCheckError, match="did not converge.*coupling.max_iterations"):
+    reports = {"the final equilibration": ({"converged": False, "iterations": 10, "max_force_ratio": 0.5},
+                                           "coupling.equilibrium_tol")}
+    with pytest.raises(ResultCheckError, match="did not converge.*coupling.max_iterations.*equilibrium_tol"):
         checks.check_convergence(reports, checks.Verdict())
     kept = checks.Verdict(allow_unconverged=True)
     checks.check_convergence(reports, kept)
