@@ -1,8 +1,7 @@
 """Checks that stop a run whose answer would be wrong, with one line saying what to change.
 
 Before the FE stage (`check_scene`): the lumen pressure against the tube's limit pressure
-(`fe_models.exact.limit_pressure`), the agent settings (the bond calibration fits the
-scene's bond mode), and whether the agents can resolve the (x, r) bins (`RESOLUTION`).
+(`fe_models.exact.limit_pressure`), the agent settings (`check_agent_settings`), and whether the agents can resolve the (x, r) bins (`RESOLUTION`).
 Before anything runs (`check_memory`): the dry-run memory estimate against the memory
 available. After the FE stage (`check_fe_history`): the Jacobian det F of every element at
 every load step. After the agents (`check_convergence`, `check_bins`): every equilibration
@@ -25,7 +24,7 @@ from fe_models.material import load_calibration
 
 from .bond_parameters import bond_parameters
 from .dryrun import estimate, expected_bins
-from .errors import ResourceError, ResultCheckError
+from .errors import ResourceError, ResultCheckError, SceneError
 from .scene import needs_agents, needs_bins
 
 #: admissible range of the volume ratio det F and of every principal stretch (square roots
@@ -174,11 +173,23 @@ def check_resolution(scene: dict, verdict: Verdict) -> None:
                      "agents each, so no bin would be compared; lower min_bin_count or enlarge analysis.bin_mm")
 
 
+def check_agent_settings(scene: dict) -> None:
+    """SceneError for agent settings that contradict each other or the geometry: a bond
+    calibration fitted for another bond mode (`bond_parameters`), a lumen layer (fixed after
+    driving) as thick as the wall."""
+    bond_parameters(scene)
+    g, depth = scene["geometry"], scene["coupling"]["lumen_depth_mm"]
+    thickness = g["outer_radius_mm"] - g["inner_radius_mm"]
+    if depth >= thickness:
+        raise SceneError(f"coupling.lumen_depth_mm = {depth:g} fixes every agent of the {thickness:g} mm "
+                         "thick wall after driving; use a depth below the wall thickness (0: one agent diameter)")
+
+
 def check_scene(scene: dict, verdict: Verdict) -> None:
     """The checks that need no computation, run before the FE stage."""
     check_pressure(scene, verdict)
     if needs_agents(scene):
-        bond_parameters(scene)  # a calibration that does not fit the bond mode: SceneError now
+        check_agent_settings(scene)
         check_resolution(scene, verdict)
 
 

@@ -90,10 +90,14 @@ def test_agents_too_coarse_for_the_bins_are_refused_before_the_fe(capsys, tmp_pa
     assert list(tmp_path.iterdir()) == []
 
 
-def test_contradictory_agent_settings_are_refused_before_the_fe(capsys, tmp_path):
-    code, out, err = run_main(capsys, "run", "coarse", "--set", "agents.bond_compression=none",
-                              "--out", str(tmp_path / "out"))
-    assert code == 2 and len(err) == 1 and "bond_compression" in err[0]
+@pytest.mark.parametrize("override, words", [
+    ("agents.bond_compression=none", "was fitted with bond_compression 'odd'"),
+    ("coupling.lumen_depth_mm=2.0", "coupling.lumen_depth_mm = 2 fixes every agent"),
+])
+def test_contradictory_agent_settings_are_refused_before_the_fe(capsys, tmp_path, monkeypatch, override, words):
+    monkeypatch.setattr("multiscale.pipeline.run_fe", lambda *a: pytest.fail("the FE stage ran"))
+    code, out, err = run_main(capsys, "run", "coarse", "--set", override, "--out", str(tmp_path / "out"))
+    assert code == 2 and len(err) == 1 and words in err[0], err
     assert list(tmp_path.iterdir()) == []
 
 
