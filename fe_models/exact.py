@@ -110,14 +110,14 @@ def _solve_ri(c, Ri, Ro, P, lz, n=None):
     return brentq(f, lo, hi, xtol=1e-15, rtol=4 * np.finfo(float).eps, maxiter=500)
 
 
-def _zero_axial_force_stretch(g):
+def _zero_axial_force_stretch(g, start=1.0):
     """The axial stretch lz with g(lz) = 0 (the axial force of the free-ended tube), found
-    from lz = 1 by bracketing in 3 % steps, then Brent; ValueError outside [0.01, 100]."""
-    g1 = g(1.0)
+    from lz = `start` by bracketing in 3 % steps, then Brent; ValueError outside [0.01, 100]."""
+    g1 = g(start)
     if g1 == 0.0:
-        return 1.0
+        return start
     step = 0.97 if g1 > 0 else 1.03
-    a, b = 1.0, step
+    a, b = start, start * step
     while np.sign(g(b)) == np.sign(g1):
         a, b = b, b * step
         if not 1e-2 < b < 1e2:
@@ -194,21 +194,32 @@ def through_wall_stress(coefficients, inner_radius, outer_radius, pressure, ends
             "inner": ri, "outer": ro, "axial_stretch": lz}
 
 
-def _free_end_stretch(c, Ri, Ro, ri):
+def _free_end_stretch(c, Ri, Ro, ri, start=1.0):
     """Axial stretch lz at which the open tube with lumen radius ri carries no axial force
-    (ends "free"), or NaN when no stretch in [0.01, 100] does."""
+    (ends "free"), searched from `start`, or NaN when no stretch in [0.01, 100] does."""
     try:
         return _zero_axial_force_stretch(
-            lambda lz: axial_force(c, Ri, Ro, ri, lz, lumen_pressure(c, Ri, Ro, ri, lz)))
+            lambda lz: axial_force(c, Ri, Ro, ri, lz, lumen_pressure(c, Ri, Ro, ri, lz)), start)
     except ValueError:
         return float("nan")
 
 
-def _path_pressure(c, Ri, Ro, ends, stretch):
-    """Lumen pressure (MPa) of the equilibrium path at lumen stretch ri / Ri = `stretch`."""
+def _path_pressure(c, Ri, Ro, ends, stretch, lz_start=1.0):
+    """(lumen pressure MPa, axial stretch) of the equilibrium path at lumen stretch
+    ri / Ri = `stretch` (free ends: the stretch searched from `lz_start`)."""
     ri = stretch * Ri
-    lz = 1.0 if ends == "fixed" else _free_end_stretch(c, Ri, Ro, ri)
-    return lumen_pressure(c, Ri, Ro, ri, lz) if math.isfinite(lz) else float("nan")
+    lz = 1.0 if ends == "fixed" else _free_end_stretch(c, Ri, Ro, ri, lz_start)
+    return (lumen_pressure(c, Ri, Ro, ri, lz) if math.isfinite(lz) else float("nan")), lz
+
+
+def _path(c, Ri, Ro, ends, stretches):
+    """Pressures along the path at the given ascending stretches, each free-end stretch
+    searched from the previous one (continuation)."""
+    p, lz = np.empty(len(stretches)), 1.0
+    for k, s in enumerate(stretches):
+        p[k], found = _path_pressure(c, Ri, Ro, ends, s, lz)
+        lz = found if math.isfinite(found) else 1.0
+    return p
 
 
 def limit_pressure(coefficients, Ri, Ro, ends, max_stretch=1e3):
@@ -226,15 +237,16 @@ def limit_pressure(coefficients, Ri, Ro, ends, max_stretch=1e3):
     coefficients: C_i0 (MPa); Ri < Ro reference radii (mm); ends "fixed" or "free".
     """
     c = _check(coefficients, Ri, Ro, ends)
-    stretches = np.geomspace(1.0 + 1e-6, max_stretch, 241)
-    p = np.array([_path_pressure(c, Ri, Ro, ends, s) for s in stretches])
+    stretches = np.geomspace(1.0 + 1e-6, max_stretch, 97)
+    p = _path(c, Ri, Ro, ends, stretches)
     k = int(np.argmax(np.where(np.isfinite(p), p, -np.inf)))
     if k < len(p) - 1:
         lo, hi = stretches[max(k - 1, 0)], stretches[k + 1]
-        best = minimize_scalar(lambda s: -_path_pressure(c, Ri, Ro, ends, s), bounds=(lo, hi),
+        lz = _path_pressure(c, Ri, Ro, ends, stretches[k])[1]
+        best = minimize_scalar(lambda s: -_path_pressure(c, Ri, Ro, ends, s, lz)[0], bounds=(lo, hi),
                                method="bounded", options={"xatol": 1e-10 * hi})
         return float(max(p[k], -best.fun))
-    p1, p2, p3 = (_path_pressure(c, Ri, Ro, ends, max_stretch / f) for f in (100.0, 10.0, 1.0))
+    p1, p2, p3 = _path(c, Ri, Ro, ends, max_stretch / np.array([100.0, 10.0, 1.0]))
     d1, d2 = p2 - p1, p3 - p2
     if not (np.isfinite(d1) and np.isfinite(d2)) or d2 >= 0.5 * d1:
         return math.inf

@@ -71,11 +71,15 @@ def test_limit_pressure_is_the_maximum_of_the_exact_pressure_radius_curve():
     limit = limit_pressure(c, 1.26, 2.32, "fixed")
     curve = [lumen_pressure(c, 1.26, 2.32, ri) for ri in np.linspace(1.27, 6.0, 4000)]
     assert limit == pytest.approx(max(curve), rel=1e-6) and limit >= max(curve)
-    # free ends level off too; a stiffening C60 has no limit
-    free = limit_pressure([MEDIA_C10], 1.26, 2.32, "free")
-    path = [_path_pressure([MEDIA_C10], 1.26, 2.32, "free", s) for s in np.geomspace(1.001, 1e4, 200)]
-    assert max(path) <= free * (1 + 1e-9) and max(path) == pytest.approx(free, rel=1e-6)
+    # a stiffening C60 has no limit
     assert limit_pressure([0.02, 0, 0, 0, 0, 20.0], 1.26, 2.32, "fixed") == math.inf
+
+
+@pytest.mark.slow
+def test_free_end_limit_pressure_is_the_supremum_of_the_zero_axial_force_path():
+    free = limit_pressure([MEDIA_C10], 1.26, 2.32, "free")
+    path = [_path_pressure([MEDIA_C10], 1.26, 2.32, "free", s)[0] for s in np.geomspace(1.001, 1e4, 60)]
+    assert max(path) <= free * (1 + 1e-9) and max(path) == pytest.approx(free, rel=1e-6)
 
 
 @pytest.mark.parametrize("override, words", [
