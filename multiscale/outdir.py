@@ -6,12 +6,13 @@ earlier OUT is moved aside to `.NAME.old-PID` first and removed after the swap).
 fails or is killed leaves OUT exactly as it was.
 
 Every run output holds the marker file RUN_MARKER; `--overwrite` replaces only a folder
-that holds it (or an empty one), never any other folder. Staging and set-aside folders of
+that is a run output (`MARKERS`) or empty, never any other folder. Staging and set-aside folders of
 processes that no longer run (killed runs) are removed by the next run into the same parent
 folder (`remove_stale`).
 """
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -21,15 +22,22 @@ from .errors import OutputError
 
 #: the file every run output holds: `--overwrite` replaces only folders that have it
 RUN_MARKER = ".multiscale-run"
-#: files that mark a folder as a run's output (RUN_MARKER; the others are written by the
-#: runs that the summary and FE history items ask for)
-MARKERS = (RUN_MARKER, "summary.json", "fe_history.h5")
+#: files that mark a folder as a run's output: RUN_MARKER, or in the output of a run made
+#: before the marker existed, a summary.json of a run (with "scene" and "fe")
+MARKERS = (RUN_MARKER, "summary.json")
 _LEFTOVER = re.compile(r"^\.(?P<name>.+)\.(?:staging|old)-(?P<pid>\d+)$")
 
 
 def is_run_output(folder: Path) -> bool:
-    """True when `folder` is a previous run's output (it holds RUN_MARKER)."""
-    return (Path(folder) / RUN_MARKER).is_file()
+    """True when `folder` is a previous run's output (`MARKERS`)."""
+    folder = Path(folder)
+    if (folder / RUN_MARKER).is_file():
+        return True
+    try:
+        summary = json.loads((folder / "summary.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(summary, dict) and {"scene", "fe"} <= set(summary)
 
 
 def check_target(out: Path, overwrite: bool) -> None:
@@ -43,7 +51,7 @@ def check_target(out: Path, overwrite: bool) -> None:
                           "folder or pass --overwrite")
     if not is_run_output(out):
         raise OutputError(f"--out {out} holds files but is not the output of a multiscale run "
-                          f"(no {RUN_MARKER} file): --overwrite replaces only run outputs; "
+                          f"(no {RUN_MARKER} file, no run summary.json): --overwrite replaces only run outputs; "
                           "choose another folder")
 
 

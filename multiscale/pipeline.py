@@ -29,10 +29,10 @@ from . import __version__, checks, outdir
 from .atomic import atomic_path, write_json, write_text
 from .binning import COMPONENTS, BinGrid, compare_bins
 from .bond_parameters import bond_parameters
+from .errors import on_root
 from .fe_settings import fe_settings
 from .geometry import WallGeometry, geometry_from_scene
 from .report import table_markdown, write_bins_csv, write_heatmaps
-from .errors import on_root
 from .scene import ANALYSIS_ITEMS, needs_agents
 
 #: agents snapped onto a symmetry plane keep this x min_distance from each other

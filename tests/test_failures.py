@@ -170,6 +170,7 @@ def test_overwrite_refuses_a_folder_that_is_not_a_run_output(capsys, tmp_path, m
     out = tmp_path / "thesis"
     out.mkdir()
     (out / "chapter1.tex").write_text("years of work")
+    (out / "summary.json").write_text('{"chapters": 1}')  # not a run's summary
     code, _, err = run_main(capsys, "run", "coarse", "--out", str(out), "--overwrite")
     assert code == 2 and len(err) == 1 and str(out) in err[0] and "not the output of a multiscale run" in err[0]
     assert (out / "chapter1.tex").read_text() == "years of work"
@@ -184,6 +185,9 @@ def test_overwrite_replaces_a_run_output_and_an_empty_folder(capsys, tmp_path, m
     (out / "old.txt").write_text("x")
     assert run_main(capsys, "run", "coarse", "--out", str(out), "--overwrite")[0] == 0
     assert not (out / "old.txt").exists() and (out / "summary.json").exists()
+    (out / outdir.RUN_MARKER).unlink()  # a run made before the marker: its summary marks it
+    write_json(out / "summary.json", {"scene": "coarse", "fe": {}})
+    assert run_main(capsys, "run", "coarse", "--out", str(out), "--overwrite")[0] == 0
 
 
 def test_stale_staging_folders_of_dead_runs_are_removed_and_said(capsys, tmp_path, monkeypatch):

@@ -42,6 +42,7 @@ def test_failed_run_leaves_earlier_results(tmp_path, monkeypatch):
     out = tmp_path / "out"
     out.mkdir()
     (out / "summary.json").write_text("old")
+    (out / outdir.RUN_MARKER).write_text("")
 
     def boom(scene, stage, comm=None, progress=True, verdict=None):
         (stage / "summary.json").write_text("half")
