@@ -191,7 +191,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "output": {
         "items": Key(list(OUTPUT_ITEMS[:3]) + ["agents_vtp", "bins", "table", "heatmaps"], list,
-                     "-", "What the run computes and writes: " + ", ".join(OUTPUT_ITEMS) + ".",
+                     "-", "What the run computes and writes: " + ", ".join(OUTPUT_ITEMS) + ". Only "
+                     "FE items (" + ", ".join(sorted(FE_ITEMS)) + "): the FE runs alone, no agents.",
                      lambda v: all(i in OUTPUT_ITEMS for i in v), "items from the list"),
     },
 }
