@@ -4,7 +4,7 @@
                    [--allow-unconverged] [--force]
     multiscale run [SCENE] --dry-run [--set ...]     (sizes, memory, time; no --out needed)
     multiscale calibrate fe|agents ...      (see `multiscale calibrate fe --help`)
-    multiscale scenes                       (list the built-in scenes)
+    multiscale scenes                       (the built-in scenes: cells, agents, estimated time)
     multiscale keys                         (every scene key, unit and default: docs/scene-keys.md)
 
 Bad input ends with one line `multiscale: error: ...` on stderr and exit status 2;
@@ -56,7 +56,7 @@ def _parser() -> argparse.ArgumentParser:
     cal.add_argument("-h", "--help", action="help", help="show this help message and exit")
     cal.add_argument("model", choices=["fe", "agents"])
     cal.add_argument("rest", nargs=argparse.REMAINDER)
-    sub.add_parser("scenes", help="list the built-in scenes")
+    sub.add_parser("scenes", help="list the built-in scenes with their size and estimated time")
     sub.add_parser("keys", help="print every scene key with unit and default (docs/scene-keys.md)")
     return p
 

@@ -13,6 +13,7 @@ import errno
 import signal
 import sys
 import time
+import traceback
 from typing import Callable
 
 from mpi4py import MPI
@@ -115,6 +116,8 @@ def reporting_errors(prog: str, action: Callable[[], int], comm=None) -> int:
     except BaseException as exc:  # noqa: B902 -- every failure must end all ranks
         known = failure_status(prog, exc)
         if comm is not None and comm.size > 1:
+            if known is None:  # a bug: its traceback, then the job ends like any failure
+                traceback.print_exc()
             status, line = known if known is not None else (1, f"{prog}: error: {exc!r}")
             return agree_on_failure(comm, status, line)
         if known is None:
