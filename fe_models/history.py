@@ -34,6 +34,8 @@ from . import compat
 
 HISTORY_NAME = "fe_history.h5"
 XDMF_NAME = "fe.xdmf"
+#: folder (inside a restartable run's folder) of the per-load-step files (``write_step``)
+STEPS_DIR = "fe_steps"
 
 
 def package_version():
@@ -105,26 +107,75 @@ def surface_radii(nodes, displacement, inner_radius, outer_radius, tol):
 
 def write_history(path, *, nodes, cells, loads, pressures, displacements, inner_radii,
                   outer_radii, stress, centre_deformed, attrs):
-    """Write fe_history.h5 (call on one rank only). Not atomic: the pipeline writes into a
-    staging folder that replaces the output folder only when the run is complete."""
+    """Write fe_history.h5 (call on one rank only); every dataset carries HDF5's fletcher32
+    checksum, verified on each read. Not atomic: the pipeline writes into a staging folder
+    that replaces the output folder only when the run is complete."""
     path = pathlib.Path(path)
     with h5py.File(path, "w") as h:
-        g = h.create_group("mesh")
-        g["nodes"] = np.asarray(nodes, dtype=np.float64)
-        g["cells"] = np.asarray(cells, dtype=np.int64)
-        g = h.create_group("steps")
-        g["load"] = np.asarray(loads, dtype=np.float64)
-        g["pressure_mpa"] = np.asarray(pressures, dtype=np.float64)
-        g.create_dataset("displacement", data=np.asarray(displacements, dtype=np.float64),
-                         chunks=(1,) + np.shape(displacements)[1:])
-        g["inner_radius_mm"] = np.asarray(inner_radii, dtype=np.float64)
-        g["outer_radius_mm"] = np.asarray(outer_radii, dtype=np.float64)
-        g = h.create_group("cells")
-        g["stress"] = np.asarray(stress, dtype=np.float64)
-        g["centre_deformed"] = np.asarray(centre_deformed, dtype=np.float64)
+        def put(name, values, dtype=np.float64, **kw):
+            h.create_dataset(name, data=np.asarray(values, dtype=dtype), fletcher32=True, **kw)
+
+        put("mesh/nodes", nodes)
+        put("mesh/cells", cells, np.int64)
+        put("steps/load", loads)
+        put("steps/pressure_mpa", pressures)
+        put("steps/displacement", displacements, chunks=(1,) + np.shape(displacements)[1:])
+        put("steps/inner_radius_mm", inner_radii)
+        put("steps/outer_radius_mm", outer_radii)
+        put("cells/stress", stress)
+        put("cells/centre_deformed", centre_deformed)
         for key, value in attrs.items():
             h.attrs[key] = value if not isinstance(value, (dict, list)) else json.dumps(value)
     return path
+
+
+def step_path(steps_dir, step, rank):
+    """The file of load step ``step`` (1..S-1) written by MPI rank ``rank``."""
+    return pathlib.Path(steps_dir) / f"step-{step:04d}.rank-{rank}.h5"
+
+
+def write_step(steps_dir, step, rank, u_local, solver_state, position, record, displacement=None):
+    """One rank's restart file of a completed load step (written under a temporary name and
+    renamed: a file that exists is complete). Datasets (fletcher32-checksummed):
+    ``u_local`` this rank's dof values, ``pc_source_K`` the states the preconditioner was
+    built from, and on rank 0 ``displacement`` (N,3) mm in input order; attributes
+    ``record``, ``position`` (step, load factor, cutback level) and ``solver`` (JSON)."""
+    path = step_path(steps_dir, step, rank)
+    tmp = path.with_name(path.name + ".tmp")
+    solver = {k: v for k, v in solver_state.items() if k != "pc_sources"}
+    solver["pc_pressures_mpa"] = [p for _, p in solver_state["pc_sources"]]
+    with h5py.File(tmp, "w") as h:
+        h.create_dataset("u_local", data=u_local, fletcher32=True)
+        for k, (u, _) in enumerate(solver_state["pc_sources"]):
+            h.create_dataset(f"pc_source_{k}", data=u, fletcher32=True)
+        if displacement is not None:
+            h.create_dataset("displacement", data=displacement, fletcher32=True)
+        h.attrs["record"] = json.dumps(record)
+        h.attrs["position"] = json.dumps(list(position))
+        h.attrs["solver"] = json.dumps(solver)
+    tmp.replace(path)
+    return path
+
+
+def completed_steps(steps_dir, ranks):
+    """The number of load steps 1..K whose files exist for every rank (0: none)."""
+    k = 0
+    while all(step_path(steps_dir, k + 1, r).is_file() for r in range(ranks)):
+        k += 1
+    return k
+
+
+def read_step(steps_dir, step, rank):
+    """A file of ``write_step`` as {"u_local", "displacement" (or None), "record",
+    "position", "solver"} with ``solver["pc_sources"]`` rebuilt. Raises OSError when the
+    file is unreadable or fails its checksum."""
+    with h5py.File(step_path(steps_dir, step, rank), "r") as h:
+        solver = json.loads(h.attrs["solver"])
+        pressures = solver.pop("pc_pressures_mpa")
+        solver["pc_sources"] = [(h[f"pc_source_{k}"][()], p) for k, p in enumerate(pressures)]
+        return {"u_local": h["u_local"][()], "solver": solver,
+                "displacement": h["displacement"][()] if "displacement" in h else None,
+                "record": json.loads(h.attrs["record"]), "position": json.loads(h.attrs["position"])}
 
 
 def read_history(path):

@@ -104,21 +104,67 @@ class _Ramp:
     solve_s: float = 0.0
 
 
-def _ramp(problem, gather, femesh, loading, comm, progress) -> _Ramp:
-    """Pressurise in loading.load_steps steps, gathering the displacement after each."""
-    ramp = _Ramp([0.0], [0.0], [np.zeros((femesh.num_nodes, 3))] if comm.rank == 0 else [],
+def _fresh_ramp(problem, femesh, comm) -> _Ramp:
+    """A ramp holding only the reference state."""
+    return _Ramp([0.0], [0.0], [np.zeros((femesh.num_nodes, 3))] if comm.rank == 0 else [],
                  [(0.0, problem.u.x.array.copy())])
+
+
+def _resume_ramp(problem, femesh, steps_dir, comm) -> tuple[_Ramp, tuple | None]:
+    """The ramp state of the load steps already in ``steps_dir`` (``history.write_step``)
+    with u and the solver restored to the last of them; (fresh ramp, None) if there is none."""
+    ramp = _fresh_ramp(problem, femesh, comm)
+    done = comm.bcast(history.completed_steps(steps_dir, comm.size) if comm.rank == 0 else None, root=0)
+    step = None
+    for k in range(1, done + 1):
+        try:
+            step = history.read_step(steps_dir, k, comm.rank)
+        except (OSError, KeyError, ValueError) as exc:
+            raise FEInputError(f"{history.step_path(steps_dir, k, comm.rank)}: damaged restart "
+                               f"file ({exc}); remove the run's staging folder and start again") from None
+        if step["u_local"].shape != problem.u.x.array.shape:
+            raise FEInputError(f"{history.step_path(steps_dir, k, comm.rank)}: written by another "
+                               "mesh partition; resume with the same number of MPI ranks")
+        ramp.loads.append(step["record"]["load"])
+        ramp.pressures_mpa.append(step["record"]["pressure_mpa"])
+        if comm.rank == 0:
+            ramp.displacements.append(step["displacement"])
+        ramp.local_states.append((step["record"]["load"], step["u_local"]))
+    if step is None:
+        return ramp, None
+    problem.restore(step["u_local"], step["solver"])
+    return ramp, tuple(step["position"])
+
+
+def _ramp(problem, gather, femesh, loading, comm, progress, steps_dir=None, on_step=None) -> _Ramp:
+    """Pressurise in loading.load_steps steps, gathering the displacement after each. With
+    ``steps_dir`` each completed step is saved there (``history.write_step``) and a ramp
+    continues after the steps already saved; ``on_step(step)`` is called after each step."""
+    start = None
+    if steps_dir is not None:
+        pathlib.Path(steps_dir).mkdir(parents=True, exist_ok=True)
+        ramp, start = _resume_ramp(problem, femesh, steps_dir, comm)
+    else:
+        ramp = _fresh_ramp(problem, femesh, comm)
     bar = None
     if progress and comm.rank == 0:
-        bar = tqdm(total=loading.load_steps, desc="FE load steps", unit="step", leave=False)
+        bar = tqdm(total=loading.load_steps, initial=start[0] if start else 0,
+                   desc="FE load steps", unit="step", leave=False)
 
-    def on_step(rec, u):
+    def step_done(rec, u):
         U = gather.nodal(u)
         ramp.loads.append(rec.load)
         ramp.pressures_mpa.append(rec.pressure_mpa)
         if comm.rank == 0:
             ramp.displacements.append(U)
         ramp.local_states.append((rec.load, u.x.array.copy()))
+        if steps_dir is not None:
+            history.write_step(steps_dir, problem.ramp_position[0], comm.rank, u.x.array,
+                               problem.restart_state(), problem.ramp_position,
+                               dataclasses.asdict(rec), U)
+            comm.barrier()
+        if on_step is not None:
+            on_step(problem.ramp_position[0])
         if bar is not None:
             bar.set_postfix(kPa=f"{rec.pressure_mpa * 1e3:.3f}", newton=rec.newton_iterations)
             bar.update(1)
@@ -126,7 +172,7 @@ def _ramp(problem, gather, femesh, loading, comm, progress) -> _Ramp:
     t0 = time.perf_counter()
     try:
         problem.pressurize(loading.pressure_kpa * 1e-3, loading.load_steps, loading.max_cutbacks,
-                           on_step)
+                           step_done, start=start)
     finally:
         if bar is not None:
             bar.close()
@@ -202,12 +248,16 @@ def _write_history(path, settings, femesh, ramp, radii, stress, centres, materia
 
 
 def run_pressurization(settings: FESettings, out_dir, comm=None, progress=True,
-                       solver_overrides=None):
+                       solver_overrides=None, restartable=False, on_step=None):
     """Pressurise the tube of ``settings``; write fe_history.h5 (and fe.xdmf) into
     ``out_dir``; return the summary blocks {"fe": {...}, "material": {...}}.
 
     ``solver_overrides``: {field: value} of SolverSettings replaced for this run
-    (experiments, benchmarks).
+    (experiments, benchmarks). ``restartable``: save every completed load step in
+    ``out_dir/fe_steps`` (``history.write_step``) and continue after the steps already
+    there: a run killed during the ramp and started again on the same folder and number
+    of ranks repeats the uninterrupted run bit for bit. ``on_step(step)``: called after
+    each completed load step (1..load_steps).
     """
     comm = MPI.COMM_WORLD if comm is None else comm
     wall0 = time.perf_counter()
@@ -223,7 +273,8 @@ def run_pressurization(settings: FESettings, out_dir, comm=None, progress=True,
     finally:
         logging.root.setLevel(root_level)
     gather = history.Gatherer(femesh, problem.V)
-    ramp = _ramp(problem, gather, femesh, settings.loading, comm, progress)
+    ramp = _ramp(problem, gather, femesh, settings.loading, comm, progress,
+                 out_dir / history.STEPS_DIR if restartable else None, on_step)
     sigma, centre = problem.cell_fields()
     stress = gather.cellwise(sigma, (3, 3))
     centres = gather.cellwise(centre, (3,))

@@ -318,6 +318,9 @@ class PressurizedTube:
         self._need_pc = True
         self._want_pc = False
         self._its_after_setup = None
+        # (local u, pressure MPa) of the Jacobians the preconditioner was built from: the
+        # first build (the factorisation's analysis) and the latest (restart_state)
+        self._pc_sources = []
 
     # ------------------------------------------------------------------ Newton
     def _residual(self):
@@ -340,6 +343,8 @@ class PressurizedTube:
             ksp.setTolerances(rtol=rtol)
             pc.setReusePreconditioner(not self._need_pc)
         setup = self._need_pc or self.linear == "mumps"
+        if self._need_pc and self.linear != "mumps":
+            self._note_pc_source()
         ksp.solve(self.b, self.dx)
         its = ksp.getIterationNumber()
         reason = ksp.getConvergedReason()
@@ -359,6 +364,40 @@ class PressurizedTube:
                 if reason < 0 or its > limit:
                     self._need_pc = True
         return its, reason, setup
+
+    def _note_pc_source(self):
+        """Remember the state whose Jacobian the preconditioner is about to be built from."""
+        source = (self.u.x.array.copy(), float(self.pressure.value))
+        self._pc_sources = self._pc_sources[:1] + [source]
+
+    def restart_state(self):
+        """What a restarted ramp needs besides u (``restore``): the preconditioner's flags
+        and source states, the Newton counters and the iteration log. Arrays are this
+        rank's local dof values."""
+        return {"need_pc": self._need_pc, "want_pc": self._want_pc,
+                "its_after_setup": self._its_after_setup,
+                "pc_sources": [(u.copy(), p) for u, p in self._pc_sources],
+                "newton_iterations": self.newton_iterations, "cutbacks": self.cutbacks,
+                "iteration_log": [dict(r) for r in self.iteration_log]}
+
+    def restore(self, u_local, state):
+        """Set u (this rank's local dof values) and the solver state of ``restart_state``.
+        The preconditioner is rebuilt from the same Jacobians as before (the first one for
+        the factorisation's analysis, then the latest), so the restarted ramp repeats the
+        uninterrupted one bit for bit."""
+        for u_src, p_src in state["pc_sources"]:
+            self.u.x.array[:] = u_src
+            self.pressure.value = PETSc.ScalarType(p_src)
+            self._jacobian()
+            self.ksp.getPC().setReusePreconditioner(False)
+            self.ksp.setUp()
+        self._pc_sources = [(u.copy(), p) for u, p in state["pc_sources"]]
+        self.u.x.array[:] = u_local
+        self.u.x.scatter_forward()
+        self._need_pc, self._want_pc = state["need_pc"], state["want_pc"]
+        self._its_after_setup = state["its_after_setup"]
+        self.newton_iterations, self.cutbacks = state["newton_iterations"], state["cutbacks"]
+        self.iteration_log = [dict(r) for r in state["iteration_log"]]
 
     def timing_summary(self):
         """Totals over the Newton iterations so far (seconds, counts)."""
@@ -425,21 +464,28 @@ class PressurizedTube:
             r_prev = r
         raise AssertionError("unreachable")
 
-    def pressurize(self, pressure_mpa, load_steps, max_cutbacks, on_step=None):
+    def pressurize(self, pressure_mpa, load_steps, max_cutbacks, on_step=None, start=None):
         """Ramp the lumen pressure to ``pressure_mpa`` in ``load_steps`` equal steps.
 
-        ``on_step(record, u)`` is called after every converged nominal step. Returns the
-        list of StepRecord (without the reference state).
+        ``on_step(record, u)`` is called after every converged nominal step; the ramp's
+        position after it is ``self.ramp_position`` = (step, load factor, cutback level).
+        ``start``: such a position to continue from (u and the solver state restored by
+        ``restore``); None starts at the reference. Returns the list of StepRecord
+        (without the reference state, and without the steps before ``start``).
         """
         uvec = compat.petsc_vec(self.u)
         saved = uvec.duplicate()
         t = 0.0
         nominal = 1.0 / load_steps
         records = []
-        self.newton_iterations = 0
-        self.cutbacks = 0
         level = 0                         # current number of halvings of the nominal step
-        for k in range(1, load_steps + 1):
+        first = 1
+        if start is None:
+            self.newton_iterations = 0
+            self.cutbacks = 0
+        else:
+            first, t, level = start[0] + 1, start[1], start[2]
+        for k in range(first, load_steps + 1):
             target = k / load_steps if k < load_steps else 1.0
             step_its, step_cuts = 0, 0
             while t < target - 1e-14:
@@ -471,6 +517,7 @@ class PressurizedTube:
             rec = StepRecord(load=target, pressure_mpa=target * pressure_mpa,
                              newton_iterations=step_its, cutbacks=step_cuts)
             records.append(rec)
+            self.ramp_position = (k, t, level)
             if on_step is not None:
                 on_step(rec, self.u)
         saved.destroy()
