@@ -12,7 +12,7 @@ from .forcefield import ForceField, characteristic_force
 from .nlist import NeighbourList
 from .forces import ForceStats, evaluate_forces, tissue_forces, tissue_virial_stress
 from .fire import FireParameters, FireState, fire_init, fire_step
-from .checkpoint import checkpoint_writer, load_checkpoint
+from .checkpoint import checkpoint_writer, load_checkpoint, load_state, save_state
 from .preparation import box_mirror_walls, relax_overlaps
 from .symmetry import Images, image_depth, image_specs, make_mirrored_tissue, real_agents
 from .tissue import Tissue, make_tissue, save_tissue, load_tissue, write_vtp
@@ -22,6 +22,7 @@ __all__ = ["ABInputError", "NumericalError", "build_bonds", "seed_poisson_disc",
            "default_min_distance", "interaction_forces", "virial_stress", "virial_pressure", "ForceField",
            "characteristic_force", "NeighbourList", "ForceStats", "evaluate_forces", "tissue_forces",
            "tissue_virial_stress", "FireParameters", "FireState", "fire_init", "fire_step", "checkpoint_writer",
+           "save_state", "load_state",
            "load_checkpoint", "box_mirror_walls", "relax_overlaps", "Images", "image_depth", "image_specs",
            "make_mirrored_tissue", "real_agents", "Tissue", "make_tissue", "save_tissue", "load_tissue",
            "write_vtp", "equilibrate", "follow_trajectory", "overdamped_relax", "EquilibrationReport",

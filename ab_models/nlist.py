@@ -39,13 +39,24 @@ class NeighbourList:
     def rebuild(self, tissue):
         """Build the list at the tissue's current positions."""
         t = tissue
-        self.ptr, self.nbr, _ = tissue_neighbour_list(t.positions, t.radius, self.skin, t.bond_ptr, t.bond_nbr)
-        self.x0 = t.positions.copy()
+        ptr, nbr, _ = tissue_neighbour_list(t.positions, t.radius, self.skin, t.bond_ptr, t.bond_nbr)
+        self._adopt(t, ptr, nbr, t.positions.copy())
+        self.strain = 0.0
+        self.builds += 1
+
+    def restore(self, tissue, ptr, nbr, x0, strain, builds):
+        """Take over a saved list (``ab_models.checkpoint``): the arrays and counters of an
+        earlier list of this tissue, valid for its current state. The forces then sum
+        their pairs in the saved order, as the list that was saved would have."""
+        self._adopt(tissue, np.asarray(ptr, np.int64), np.asarray(nbr, np.int32), np.array(x0, np.float64))
+        self.strain, self.builds = float(strain), int(builds)
+
+    def _adopt(self, t, ptr, nbr, x0):
+        """Make (ptr, nbr, x0) the list of tissue ``t`` in its current state."""
+        self.ptr, self.nbr, self.x0 = ptr, nbr, x0
         self.n_layers = t.n_layers
         self.uniform = bool(t.radius.min() == t.radius.max())
         self.rmax = float(t.radius.max())
-        self.strain = 0.0
-        self.builds += 1
         self._tissue = weakref.ref(t)
         self._version = t.version
         self._sell = {}        # entry_rest -> sell.SellList, built on first use (sell_list)

@@ -162,12 +162,14 @@ _FIELDS = ("positions", "reference", "radius", "layer", "mobile", "bond_ptr", "b
 
 
 def save_tissue(path, tissue, attrs=None):
-    """Write the tissue to HDF5 at ``path``: one dataset per field under /tissue, units in
-    attributes; ``attrs`` extra file attributes (str/number)."""
+    """Write the tissue to HDF5 at ``path``: one dataset per field under /tissue (with
+    HDF5's fletcher32 checksum), units in attributes; ``attrs`` extra file attributes
+    (str/number)."""
     with h5py.File(path, "w") as f:
         g = f.create_group("tissue")
-        for name in _FIELDS:
-            g.create_dataset(name, data=getattr(tissue, name))
+        for name in _FIELDS:  # fletcher32: HDF5 verifies each chunk when it is read
+            value = np.asarray(getattr(tissue, name))
+            g.create_dataset(name, data=value, fletcher32=value.size > 0)
         g.attrs["length_unit"] = "mm"
         f.attrs["format"] = "ab_models.tissue"
         f.attrs["version"] = FORMAT_VERSION
@@ -185,7 +187,10 @@ def load_tissue(path):
         if f.attrs.get("format") != "ab_models.tissue":
             raise ABInputError(f"load_tissue: {path} is not an ab_models tissue file")
         g = f["tissue"]
-        data = {name: g[name][()] for name in _FIELDS}
+        try:
+            data = {name: g[name][()] for name in _FIELDS}
+        except (OSError, KeyError) as exc:
+            raise ABInputError(f"load_tissue: {path} is damaged ({exc})") from None
     return Tissue(**data)
 
 

@@ -20,10 +20,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Callable
 
 import ab_models
 import numpy as np
+from ab_models.checkpoint import checkpoint_attrs
 import scipy.sparse as sp
 from tqdm import tqdm
 
@@ -42,7 +44,9 @@ class DriveReport:
     max_deviation_mm: largest |agent − FE-interpolated position| over all steps while driving;
     final_max_deviation_mm / final_rms_deviation_mm: after equilibration (all agents);
     final_max_radial_deviation_mm: the same for r only; lumen_agents, end_agents: how many were
-    fixed; equilibration: the ab_models equilibration report as a dict."""
+    fixed; equilibration: the ab_models equilibration report as a dict (its neighbour_rebuilds
+    counted from builds_before_equilibrate, the list's build count when it started, so that a
+    resumed equilibration reports what the uninterrupted one would)."""
 
     steps: list = field(default_factory=list)
     max_deviation_mm: float = 0.0
@@ -57,6 +61,7 @@ class DriveReport:
     drive_wall_s: float = 0.0
     equilibrate_wall_s: float = 0.0
     wall_s: float = 0.0
+    builds_before_equilibrate: int = 0
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -131,14 +136,71 @@ def _check_inputs(tissue, history, W: _Applier, ends, near_lumen, lumen_depth):
                             "build the operator on tissue.reference (the tissue's own agent order), not on the seeded points")
 
 
+class _Checkpoints:
+    """The drive's checkpoint files in one folder (``drive_tissue(checkpoint_dir=...)``):
+    ``drive-step-SSSS.h5`` after each load step and ``equilibrate.h5`` during the final
+    equilibration (``ab_models.checkpoint``; the report so far in their ``attrs``)."""
+
+    FINAL = "equilibrate.h5"
+
+    def __init__(self, folder, tissue, field, nlist, on_checkpoint):
+        self.folder = None if folder is None else Path(folder)
+        self.tissue, self.field, self.nlist = tissue, field, nlist
+        self.on_checkpoint = on_checkpoint
+        if self.folder is not None:
+            self.folder.mkdir(parents=True, exist_ok=True)
+
+    def step_path(self, step: int) -> Path:
+        return self.folder / f"drive-step-{step:04d}.h5"
+
+    def save_step(self, step: int, report: DriveReport) -> None:
+        if self.folder is None:
+            return
+        path = self.step_path(step)
+        ab_models.save_state(path, self.tissue, self.field, self.nlist, attrs=_report_attrs(report))
+        self._saved(path)
+
+    def _saved(self, path: Path) -> None:
+        if self.on_checkpoint is not None:
+            self.on_checkpoint(path)
+
+    def last_step(self, n_steps: int) -> int:
+        """The last load step with a checkpoint (0: none)."""
+        if self.folder is None:
+            return 0
+        return max((s for s in range(1, n_steps) if self.step_path(s).is_file()), default=0)
+
+    def final_writer(self, report: DriveReport, method: str):
+        """An ``equilibrate(checkpoint=...)`` callable writing FINAL (None without a folder)."""
+        if self.folder is None:
+            return None
+        path = self.folder / self.FINAL
+        write = ab_models.checkpoint_writer(path, self.tissue, self.field, method, self.nlist,
+                                            attrs=_report_attrs(report))
+
+        def checkpoint(tissue, state, iteration):
+            write(tissue, state, iteration)
+            self._saved(path)
+        return checkpoint
+
+
+def _report_attrs(report: DriveReport) -> dict:
+    """The report's fields a resumed drive continues from (JSON-able)."""
+    return {"steps": report.steps, "max_deviation_mm": report.max_deviation_mm,
+            "builds_before_equilibrate": report.builds_before_equilibrate}
+
+
 def _follow_history(tissue, field, history: FEHistory, W: _Applier, report: DriveReport, substeps: int,
-                    relax_iterations: int, progress: bool, nlist) -> None:
-    """Move the agents through the FE load steps 1..S-1 (``ab_models.follow_trajectory``),
-    recording each step in ``report``."""
+                    relax_iterations: int, progress: bool, nlist, first: int = 1, on_step=None,
+                    checkpoints: _Checkpoints | None = None) -> None:
+    """Move the agents through the FE load steps first..S-1 (``ab_models.follow_trajectory``),
+    recording each step in ``report``; after each, ``on_step(step, pressure_kpa, tissue)``
+    and the step's checkpoint."""
     disp = history.displacement
-    bar = tqdm(total=disp.shape[0] - 1, desc="drive (FE load steps)", unit="step") if progress else None
+    bar = tqdm(total=disp.shape[0] - 1, initial=first - 1, desc="drive (FE load steps)",
+               unit="step") if progress else None
     try:
-        for s in range(1, disp.shape[0]):
+        for s in range(first, disp.shape[0]):
             t0 = time.perf_counter()
             increment = W(disp[s] - disp[s - 1])
             tr = ab_models.follow_trajectory(tissue, field, increment, substeps=substeps,
@@ -155,6 +217,10 @@ def _follow_history(tissue, field, history: FEHistory, W: _Applier, report: Driv
                                  "iterations": int(tr_d.get("iterations", 0)),
                                  "max_force_ratio": float(tr_d.get("max_force_ratio", np.nan)),
                                  "max_deviation_mm": dev})
+            if on_step is not None:
+                on_step(s, float(history.pressure_mpa[s]) * 1e3, tissue)
+            if checkpoints is not None:
+                checkpoints.save_step(s, report)
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(deviation_mm=f"{dev:.2e}")
@@ -192,7 +258,8 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str,
                  near_lumen: Callable[[np.ndarray, float], np.ndarray], lumen_depth: float | None = None,
                  substeps: int = 4, relax_iterations: int = 50,
                  tol: float = 1e-3, max_iterations: int = 20000, progress: bool = True,
-                 method: str = "fire", mirror_ends: bool = False, nlist=None) -> DriveReport:
+                 method: str = "fire", mirror_ends: bool = False, nlist=None, on_step=None,
+                 checkpoint_dir=None, checkpoint_every: int = 1000, on_checkpoint=None) -> DriveReport:
     """Drive ``tissue`` (ab_models.Tissue, changed in place) along the FE history (paper §2.3).
 
     operator: W (M real agents × N FE nodes) built on ``tissue.reference[:tissue.n_real]``
@@ -207,7 +274,13 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str,
     the final ``ab_models.equilibrate``. mirror_ends: the tissue has images across the end
     planes (ends must be "fixed"); end agents are then left free. nlist: the tissue's
     ``ab_models.NeighbourList`` to keep using (None: one is built here and used for every
-    step). Returns a :class:`DriveReport`.
+    step). on_step(step, pressure_kpa, tissue): called after each load step's relaxation
+    (step = index into the history's steps). checkpoint_dir: a folder for checkpoints
+    (after each load step, and every ``checkpoint_every`` iterations of the final
+    equilibration); a drive given a folder that holds checkpoints of the same tissue
+    resumes from the latest and ends exactly as the uninterrupted drive (times aside);
+    on_checkpoint(path) is called after each checkpoint is written. Returns a
+    :class:`DriveReport`.
     """
     t_start = time.perf_counter()
     W = _Applier(operator, tissue.images)
@@ -219,18 +292,50 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str,
     report = DriveReport(lumen_depth_mm=depth)
     if nlist is None:
         nlist = ab_models.NeighbourList(tissue)
-    _follow_history(tissue, field, history, W, report, substeps, relax_iterations, progress, nlist)
+    checkpoints = _Checkpoints(checkpoint_dir, tissue, field, nlist, on_checkpoint)
+    first = checkpoints.last_step(history.n_steps)
+    final_checkpoint = checkpoints.folder is not None and (checkpoints.folder / checkpoints.FINAL).is_file()
+    if first and not final_checkpoint:
+        _resume_report(report, ab_models.load_state(checkpoints.step_path(first), tissue, field, nlist))
+    if not final_checkpoint:
+        _follow_history(tissue, field, history, W, report, substeps, relax_iterations, progress, nlist,
+                        first + 1, on_step, checkpoints)
     report.drive_wall_s = time.perf_counter() - t_start
 
     final = tissue.reference + W(history.displacement[-1])
     report.lumen_agents, report.end_agents = _fix_lumen_and_ends(
         tissue, final, history, near_lumen, depth, diameter, fix_ends=ends == "fixed" and not mirror_ends)
     t0 = time.perf_counter()
+    state = None
+    if final_checkpoint:
+        path = checkpoints.folder / checkpoints.FINAL
+        state = ab_models.load_checkpoint(path, tissue, field, method, nlist=nlist)
+        _resume_report(report, checkpoint_attrs(path))
+    else:
+        report.builds_before_equilibrate = nlist.builds
     eq = ab_models.equilibrate(tissue, field, tol=tol, max_iterations=max_iterations, method=method,
-                               progress=progress, nlist=nlist)
+                               progress=progress, nlist=nlist, state=state,
+                               checkpoint=checkpoints.final_writer(report, method),
+                               checkpoint_every=checkpoint_every)
     report.equilibrate_wall_s = time.perf_counter() - t0
+    _final_report(report, eq, nlist, tissue, final)
+    report.wall_s = time.perf_counter() - t_start
+    return report
+
+
+def _resume_report(report: DriveReport, attrs: dict) -> None:
+    """The report's fields saved with a checkpoint (``_report_attrs``)."""
+    report.steps = list(attrs["steps"])
+    report.max_deviation_mm = float(attrs["max_deviation_mm"])
+    report.builds_before_equilibrate = int(attrs["builds_before_equilibrate"])
+
+
+def _final_report(report: DriveReport, eq, nlist, tissue, final: np.ndarray) -> None:
+    """The equilibration's report and the final deviations from the FE positions ``final``."""
+    # resumed_from is left out: the report is that of the whole equilibration
     report.equilibration = {k: v for k, v in _report_as_dict(eq).items()
-                            if isinstance(v, (int, float, str, bool))}
+                            if isinstance(v, (int, float, str, bool)) and k != "resumed_from"}
+    report.equilibration["neighbour_rebuilds"] = nlist.builds - report.builds_before_equilibrate
     report.converged = bool(report.equilibration.get("converged", False))
     n = tissue.n_real
     d = tissue.positions[:n] - final[:n]
@@ -240,5 +345,3 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str,
         r_ab = np.hypot(tissue.positions[:n, 1], tissue.positions[:n, 2])
         r_fe = np.hypot(final[:n, 1], final[:n, 2])
         report.final_max_radial_deviation_mm = float(np.abs(r_ab - r_fe).max())
-    report.wall_s = time.perf_counter() - t_start
-    return report

@@ -17,7 +17,8 @@ Layout (units mm, MPa):
 ``FEHistory.stress_cylindrical`` (E,3) [circumferential, radial, axial], MPa, is not stored:
 ``read_fe_history`` derives it from ``/cells/stress`` at ``/cells/centre_deformed``
 (``coupling.cylindrical``). A ``/cells/stress_cylindrical`` dataset in a file written by an
-earlier version is ignored.
+earlier version is ignored. The writers store every dataset with HDF5's fletcher32 checksum;
+a chunk that fails it makes the read a CouplingError naming the file and dataset.
 """
 from __future__ import annotations
 
@@ -114,8 +115,9 @@ def _read_arrays(f, path) -> dict:
             raise CouplingError(f"{path}: dataset {ds} is missing; the file is not a complete FE history (rerun the FE stage)")
         try:
             arrays[name] = np.asarray(f[ds][()])
-        except Exception as exc:  # h5py raises assorted errors on damaged data
-            raise CouplingError(f"{path}: dataset {ds} cannot be read ({exc}); rerun the FE stage") from None
+        except Exception as exc:  # h5py raises assorted errors on damaged data (a failed checksum: OSError)
+            raise CouplingError(f"{path}: dataset {ds} cannot be read, the file is damaged ({exc}); "
+                                "rerun the FE stage") from None
         if name != "cells":
             arrays[name] = arrays[name].astype(np.float64, copy=False)
     return arrays
@@ -174,8 +176,8 @@ def write_fe_history(path, history: FEHistory) -> None:
     arrays = {name: np.asarray(getattr(history, name)) for name in _DATASETS}
     _check(arrays, path)
     with h5py.File(path, "w") as f:
-        for name, ds in _DATASETS.items():
-            f.create_dataset(ds, data=arrays[name])
+        for name, ds in _DATASETS.items():  # fletcher32: HDF5 verifies each chunk on reading
+            f.create_dataset(ds, data=arrays[name], fletcher32=arrays[name].size > 0)
         for key, value in history.attrs.items():
             if key in JSON_ATTRS:
                 f.attrs[key] = value if isinstance(value, str) else json.dumps(value)

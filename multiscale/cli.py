@@ -1,6 +1,7 @@
 """The `multiscale` command.
 
     multiscale run [SCENE] --out DIR [--set section.key=value ...] [--overwrite] [--dry-run]
+    multiscale run --resume DIR             (continue a killed run: multiscale.resume)
     multiscale calibrate fe|agents ...      (see `multiscale calibrate fe --help`)
     multiscale scenes                       (list the built-in scenes)
     multiscale keys                         (every scene key, unit and default: docs/scene-keys.md)
@@ -18,8 +19,8 @@ from mpi4py import MPI
 
 from .calibrate import agents_main, fe_main
 from .dryrun import describe
-from .errors import reporting_errors
-from .pipeline import run_staged
+from .errors import SceneError, reporting_errors
+from .pipeline import resume_staged, run_staged
 from .scene import builtin_scenes, load_scene, scene_keys_document
 
 
@@ -30,7 +31,9 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a scene (FE -> agents -> coupling -> analysis)")
     run.add_argument("scene", nargs="?", default=None,
                      help="scene TOML file or built-in scene name (default: the embedded default)")
-    run.add_argument("--out", required=True, type=Path, help="output folder")
+    run.add_argument("--out", type=Path, help="output folder (required unless --resume)")
+    run.add_argument("--resume", type=Path, metavar="OUT",
+                     help="continue the killed run of OUT from its staging folder (same scene, code and ranks)")
     run.add_argument("--set", dest="overrides", action="append", default=[],
                      metavar="SECTION.KEY=VALUE", help="override a scene key (repeatable)")
     run.add_argument("--overwrite", action="store_true",
@@ -46,7 +49,23 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _resume(args) -> int:
+    """`run --resume OUT`: the scene comes from the killed run's staging folder."""
+    if args.scene is not None or args.overrides or args.out is not None or args.overwrite or args.dry_run:
+        raise SceneError("--resume: takes no SCENE, --set, --out, --overwrite or --dry-run (the "
+                         "killed run's own scene and folder are used)")
+    out = args.resume.resolve()
+    summary = resume_staged(out, comm=MPI.COMM_WORLD, progress=not args.no_progress)
+    if MPI.COMM_WORLD.rank == 0:
+        _print_summary(summary, out)
+    return 0
+
+
 def _run(args) -> int:
+    if args.resume is not None:
+        return _resume(args)
+    if args.out is None and not args.dry_run:
+        raise SceneError("--out: required (the output folder), or --resume OUT")
     comm = MPI.COMM_WORLD
     scene = load_scene(args.scene, args.overrides)
     if args.dry_run:

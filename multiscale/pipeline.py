@@ -11,6 +11,7 @@ asked of the scene's `WallGeometry` (`multiscale.geometry`).
 """
 from __future__ import annotations
 
+import json
 import os
 import resource
 import time
@@ -25,9 +26,10 @@ import numpy as np
 from ab_models import symmetry
 from mpi4py import MPI
 
-from . import __version__, outdir
+from . import __version__, outdir, resume
 from .atomic import atomic_path, write_json, write_text
 from .binning import COMPONENTS, BinGrid, compare_bins
+from .errors import OutputError
 from .bond_parameters import bond_parameters
 from .fe_settings import fe_settings
 from .geometry import WallGeometry, geometry_from_scene
@@ -105,7 +107,8 @@ class Measured:
 
 def run_staged(scene: dict, out: Path, overwrite: bool = False, comm=None, progress: bool = True) -> dict:
     """Run the scene into a staging folder beside `out` and swap it in only when complete
-    (`multiscale.outdir`); a failed run leaves `out` as it was. Returns the summary."""
+    (`multiscale.outdir`); a failed run leaves `out` as it was, a killed one its staging
+    folder for `resume_staged` (`multiscale.resume`). Returns the summary."""
     comm = MPI.COMM_WORLD if comm is None else comm
     out = Path(out).resolve()
     outdir.check_target(out, overwrite)
@@ -113,28 +116,56 @@ def run_staged(scene: dict, out: Path, overwrite: bool = False, comm=None, progr
     stage = outdir.staging_path(out, token)
     if comm.rank == 0:
         outdir.make_staging(out, token)
+        resume.write_record(stage, scene, comm.size, overwrite)
     comm.barrier()
+    return _run_and_commit(scene, stage, out, comm, progress)
+
+
+def resume_staged(out: Path, comm=None, progress: bool = True) -> dict:
+    """Continue the killed run of `out` from its staging folder (`multiscale.resume`) with
+    the scene stored there; returns the summary (equal to the uninterrupted run's)."""
+    comm = MPI.COMM_WORLD if comm is None else comm
+    out = Path(out).resolve()
+    token = comm.bcast(str(os.getpid()) if comm.rank == 0 else None, root=0)
+    taken, error = None, None
+    if comm.rank == 0:
+        try:
+            taken = resume.take_over(resume.find_stage(out), out, token, comm.size)
+            outdir.check_target(out, taken[1])
+        except OutputError as exc:
+            error = str(exc)
+    taken, error = comm.bcast((taken, error), root=0)
+    if error:
+        raise OutputError(error)
+    scene, _, stage = taken
+    return _run_and_commit(scene, stage, out, comm, progress)
+
+
+def _run_and_commit(scene: dict, stage: Path, out: Path, comm, progress: bool) -> dict:
     try:
-        summary = run_scene(scene, stage, comm=comm, progress=progress)
+        summary = run_scene(scene, stage, comm=comm, progress=progress, restartable=True)
     except BaseException:
         if comm.rank == 0:
             outdir.discard(stage)
         raise
     comm.barrier()
     if comm.rank == 0:
+        resume.remove_restart_files(stage)
         outdir.commit(stage, out)
     return summary
 
 
-def run_scene(scene: dict, stage: Path, comm=None, progress: bool = True) -> dict:
-    """Run the whole scene into `stage` (an empty folder); return the summary dict."""
+def run_scene(scene: dict, stage: Path, comm=None, progress: bool = True, restartable: bool = False) -> dict:
+    """Run the whole scene into `stage` (an empty folder); return the summary dict. With
+    ``restartable`` the FE stage and the drive save their progress in `stage` and continue
+    from what an earlier, killed run into the same folder saved (`multiscale.resume`)."""
     comm = MPI.COMM_WORLD if comm is None else comm
     t_start = time.perf_counter()
-    fe = run_fe(scene, stage, comm, progress)
+    fe = run_fe_restartable(scene, stage, comm, progress) if restartable else run_fe(scene, stage, comm, progress)
     summary, failure = None, None
     if comm.rank == 0:
         try:
-            summary = run_agents(scene, stage, fe, progress, t_start)
+            summary = run_agents(scene, stage, fe, progress, t_start, restartable)
         except BaseException as exc:
             failure = exc
     # The other ranks wait here for rank 0's agent part; they learn of its failure too.
@@ -146,7 +177,8 @@ def run_scene(scene: dict, stage: Path, comm=None, progress: bool = True) -> dic
     return summary
 
 
-def run_agents(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: float) -> dict:
+def run_agents(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: float,
+               restartable: bool = False) -> dict:
     """Rank 0: the agent part of the data flow on the FE history, the files, the summary."""
     items = set(scene["output"]["items"])
     history = coupling.read_fe_history(fe.history_path)
@@ -156,8 +188,10 @@ def run_agents(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: 
     seeded = relax(scene, geometry, planes, history, seed(scene, geometry, planes, history), progress)
     bonded = bond(scene, geometry, planes, seeded, progress)
     operator = locate(scene, history, bonded)
-    driven = drive(scene, geometry, history, bonded, operator, progress)
+    driven = drive(scene, geometry, history, bonded, operator, progress,
+                   stage / resume.CHECKPOINTS if restartable else None)
     measured = measure(scene, geometry, history, driven, t0, analysis=bool(items & ANALYSIS_ITEMS))
+    resume.kill_point("write")
     write_s = write(scene, stage, items, bonded, measured)
     summary = assemble_summary(scene, fe, planes, seeded, bonded, driven, measured, write_s)
     summary["wall_s"] = time.perf_counter() - t_start
@@ -174,6 +208,23 @@ def run_fe(scene: dict, stage: Path, comm, progress: bool) -> FEResult:
     (The one call of the FE model: its settings come from the scene here.)"""
     blocks = fe_models.run_pressurization(fe_settings(scene), stage, comm=comm, progress=progress)
     return FEResult(material=blocks["material"], fe=blocks["fe"], history_path=stage / "fe_history.h5")
+
+
+def run_fe_restartable(scene: dict, stage: Path, comm, progress: bool) -> FEResult:
+    """`run_fe` saving each load step in `stage` and continuing after those already saved;
+    skipped when `stage` holds the complete FE stage (its summary blocks and history)."""
+    history_path, done = stage / "fe_history.h5", stage / resume.FE_RESULT
+    complete = comm.bcast(done.is_file() and history_path.is_file() if comm.rank == 0 else None, root=0)
+    if complete:
+        blocks = json.loads(done.read_text())
+        return FEResult(material=blocks["material"], fe=blocks["fe"], history_path=history_path)
+    blocks = fe_models.run_pressurization(fe_settings(scene), stage, comm=comm, progress=progress,
+                                          restartable=True, on_step=lambda k: resume.kill_point("fe_step"))
+    if comm.rank == 0:
+        write_json(done, blocks)
+    comm.barrier()
+    resume.kill_point("fe_done")
+    return FEResult(material=blocks["material"], fe=blocks["fe"], history_path=history_path)
 
 
 def min_distance(scene: dict) -> float:
@@ -302,18 +353,25 @@ def locate(scene: dict, history, bonded: Bonded) -> coupling.TrilinearInterpolat
                                         snap_tolerance=scene["agents"]["radius_mm"])
 
 
-def drive(scene: dict, geometry: WallGeometry, history, bonded: Bonded, operator, progress: bool) -> Driven:
+def drive(scene: dict, geometry: WallGeometry, history, bonded: Bonded, operator, progress: bool,
+          checkpoint_dir: Path | None = None) -> Driven:
     """Drive the tissue along the FE history, fix its lumen layer (and ends) and equilibrate
-    (``coupling.drive_tissue``)."""
+    (``coupling.drive_tissue``); with ``checkpoint_dir`` checkpointed there and continued
+    from the checkpoints already there."""
     c = scene["coupling"]
     report = coupling.drive_tissue(
         bonded.tissue, bonded.field, history, operator, ends=scene["loading"]["ends"],
         near_lumen=geometry.near_lumen, lumen_depth=c["lumen_depth_mm"] or None, substeps=c["substeps"],
         relax_iterations=c["relax_iterations"], tol=c["equilibrium_tol"],
         max_iterations=c["max_iterations"], progress=progress, mirror_ends=c["mirror_ends"],
-        nlist=bonded.nlist)
+        nlist=bonded.nlist, checkpoint_dir=checkpoint_dir, checkpoint_every=c["checkpoint_every"],
+        on_checkpoint=_checkpoint_kill_point)
     return Driven(tissue=bonded.tissue, field=bonded.field, nlist=bonded.nlist, operator=operator,
                   report=report)
+
+
+def _checkpoint_kill_point(path: Path) -> None:
+    resume.kill_point("equilibrate" if path.name == "equilibrate.h5" else "drive_step")
 
 
 def measure(scene: dict, geometry: WallGeometry, history, driven: Driven, t0: float,

@@ -172,6 +172,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
                               *_int_range(1, 10**8)),
         "lumen_depth_mm": Key(0.0, float, "mm", "Agents within this depth of the lumen are fixed "
                               "after driving; 0 means one agent diameter.", _nonneg, ">= 0"),
+        "checkpoint_every": Key(1000, int, "-", "Iterations between two checkpoints of the "
+                                "final equilibration (restart with `multiscale run --resume`); "
+                                "the drive is also checkpointed after each FE load step.",
+                                *_int_range(1, 10**8)),
         "mirror_ends": Key(False, bool, "-", "Mirror the agents across the two end planes "
                            "(x' = 2 x_end - x) instead of fixing the end agents axially, so a short "
                            "slab models the mid-length of a long tube; only with loading.ends = "

@@ -154,3 +154,46 @@ def test_bad_drive_input():
         drive_tissue(tissue, field, history, W, ends="free", near_lumen=RI, progress=False)
     with pytest.raises(CouplingError, match="must be a scipy.sparse matrix"):
         drive_tissue(tissue, field, history, W.toarray(), ends="free", **kw)
+
+
+def bonded_tube_drive(**kw):
+    """A bonded lattice in the test tube driven by a stretch in 3 load steps (``kw`` to drive_tissue)."""
+    nodes, cells = tube()
+    tissue = ab_models.make_tissue(lattice_in_tube(nodes, cells, spacing=2.05 * R), R, cutoff=1.5)
+    field = ab_models.ForceField(MEDIA)
+    history = affine_history(nodes, cells, [(stretch(1.0, 1.0 + 0.02 * k), np.zeros(3)) for k in (1, 2, 3)])
+    W = interpolation_operator(nodes, cells, tissue.reference)
+    kw = {"tol": 1e-4, "max_iterations": 3000, **kw}
+    rep = drive_tissue(tissue, field, history, W, ends="fixed", near_lumen=near_lumen, progress=False, **kw)
+    return tissue, rep
+
+
+def test_on_step_is_called_after_each_load_step():
+    seen = []
+    tissue, _ = bonded_tube_drive(on_step=lambda s, p, t: seen.append((s, p, t.positions.copy())),
+                                  max_iterations=5, relax_iterations=2)
+    assert [s for s, _, _ in seen] == [1, 2, 3]
+    assert [p for _, p, _ in seen] == pytest.approx([13.332 / 3, 2 * 13.332 / 3, 13.332])
+    assert not np.array_equal(seen[-1][2], tissue.positions)  # before the final equilibration
+
+
+class Killed(Exception):
+    pass
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stop", ["drive-step-0002.h5", "equilibrate.h5"])
+def test_drive_resumed_from_its_checkpoints_ends_as_the_uninterrupted_one(tmp_path, stop):
+    whole, rep = bonded_tube_drive()
+
+    def kill(path):
+        if path.name == stop:
+            raise Killed
+
+    with pytest.raises(Killed):
+        bonded_tube_drive(checkpoint_dir=tmp_path, checkpoint_every=20, on_checkpoint=kill)
+    resumed, rep2 = bonded_tube_drive(checkpoint_dir=tmp_path, checkpoint_every=20)
+    assert np.array_equal(resumed.positions, whole.positions)
+    assert rep2.equilibration["iterations"] == rep.equilibration["iterations"] > 20
+    assert rep2.equilibration["neighbour_rebuilds"] == rep.equilibration["neighbour_rebuilds"]
+    assert [s["iterations"] for s in rep2.steps] == [s["iterations"] for s in rep.steps]

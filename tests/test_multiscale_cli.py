@@ -43,7 +43,7 @@ def test_failed_run_leaves_earlier_results(tmp_path, monkeypatch):
     out.mkdir()
     (out / "summary.json").write_text("old")
 
-    def boom(scene, stage, comm=None, progress=True):
+    def boom(scene, stage, comm=None, progress=True, restartable=False):
         (stage / "summary.json").write_text("half")
         raise OutputError("simulated failure after a partial write")
 
