@@ -189,19 +189,21 @@ def read_history(path):
     return out
 
 
-def write_xdmf(out_dir, mesh, u, steps, cell_functions):
-    """fe.xdmf (+ fe.h5) in ``out_dir``: displacement at each (load, local array) of ``steps``
-    and the final cell functions. Collective. Not atomic (see ``write_history``)."""
+def write_xdmf(out_dir, mesh, u, steps, cell_fields):
+    """fe.xdmf (+ fe.h5) in ``out_dir``, a ParaView time series: at each (time, local dof
+    array of u) of ``steps`` the displacement and the DG0 functions ``cell_fields()`` returns
+    for that u (e.g. the cylindrical stress components). Collective. Not atomic (see
+    ``write_history``)."""
     current = u.x.array.copy()
     try:
         with compat.XDMFFile(mesh.comm, str(pathlib.Path(out_dir) / XDMF_NAME), "w") as xdmf:
             xdmf.write_mesh(mesh)
-            for load, values in steps:
+            for time, values in steps:
                 u.x.array[:] = values
-                xdmf.write_function(u, float(load))
-            last = float(steps[-1][0]) if steps else 0.0
-            for f in cell_functions:
-                xdmf.write_function(f, last)
+                u.x.scatter_forward()
+                xdmf.write_function(u, float(time))
+                for f in cell_fields():
+                    xdmf.write_function(f, float(time))
     finally:
         u.x.array[:] = current
     return pathlib.Path(out_dir) / XDMF_NAME

@@ -288,7 +288,9 @@ def run_pressurization(settings: FESettings, out_dir, comm=None, progress=True,
     # file names relative to the run folder (a staged run is renamed after it is written)
     fe_block["history"] = history.HISTORY_NAME
     if settings.output.write_xdmf:
-        history.write_xdmf(out_dir, femesh.mesh, problem.u, ramp.local_states, [sigma])
+        # time = lumen pressure in kPa
+        steps = [(settings.loading.pressure_kpa * load, values) for load, values in ramp.local_states]
+        history.write_xdmf(out_dir, femesh.mesh, problem.u, steps, problem.cylindrical_stress_fields)
         fe_block["xdmf"] = history.XDMF_NAME
     fe_block["wall_s"] = time.perf_counter() - wall0
     return {"fe": fe_block, "material": material_block}

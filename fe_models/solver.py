@@ -48,6 +48,8 @@ from .mesh import END_X0, END_X1, LUMEN
 from .multigrid import TubeMultigrid, tube_shape
 from .settings import LINEAR_SOLVERS, SolverSettings
 
+#: cylindrical stress components of the ParaView output (``cylindrical_stress_fields``)
+CYLINDRICAL_COMPONENTS = ("rr", "tt", "xx", "rt", "rx", "tx")
 AUTO_DIRECT_DOFS = 1_500_000   # beyond this the LU's memory (~2 GB per 250k dofs) grows
 # auto on a serial tube_mesh: gmg beyond this. Measured to 258k dofs, gmg's cost per Newton
 # iteration grows as dofs^1.05 and the lagged LU's as dofs^1.42 (upper halves of the
@@ -185,6 +187,8 @@ class PressurizedTube:
         self.centre = dolfinx.fem.Function(compat.vector_dg0_space(mesh), name="centre")
         self._sigma_expr = compat.expression(cauchy_stress(F, J, c, self.d1), [[0.5, 0.5, 0.5]])
         self._centre_expr = compat.expression(ufl.SpatialCoordinate(mesh) + u, [[0.5, 0.5, 0.5]])
+        self._cauchy = cauchy_stress(F, J, c, self.d1)
+        self._cylindrical = None          # (expression, fields) of cylindrical_stress_fields
 
     def _unit_load_norm(self):
         """|f_ext| per unit pressure, Dirichlet rows removed (scales the Newton tolerance)."""
@@ -524,6 +528,28 @@ class PressurizedTube:
         return records
 
     # ------------------------------------------------------------------ post-processing
+    def cylindrical_stress_fields(self):
+        """The cell-centre Cauchy stress in cylindrical components about the x axis at the
+        current u: six DG0 functions (MPa) ``CYLINDRICAL_COMPONENTS`` (r radial, t
+        circumferential, x axial; bases at the deformed cell centre). Compiled on first use."""
+        if self._cylindrical is None:
+            X = ufl.SpatialCoordinate(self.mesh) + self.u
+            r = ufl.sqrt(X[1] * X[1] + X[2] * X[2])
+            e = {"r": ufl.as_vector([0.0, X[1] / r, X[2] / r]), "t": ufl.as_vector([0.0, -X[2] / r, X[1] / r]),
+                 "x": ufl.as_vector([1.0, 0.0, 0.0])}
+            parts = [ufl.dot(e[a], ufl.dot(self._cauchy, e[b])) for a, b in CYLINDRICAL_COMPONENTS]
+            space = compat.vector_dg0_space(self.mesh, len(parts))
+            fields = [dolfinx.fem.Function(compat.scalar_dg0_space(self.mesh), name=f"stress_{n}_mpa")
+                      for n in CYLINDRICAL_COMPONENTS]
+            self._cylindrical = (compat.expression(ufl.as_vector(parts), [[0.5, 0.5, 0.5]]),
+                                 dolfinx.fem.Function(space), fields)
+        expr, packed, fields = self._cylindrical
+        packed.interpolate(expr)
+        values = packed.x.array.reshape(-1, len(fields))   # DG0: the same cell dofs in both spaces
+        for k, f in enumerate(fields):
+            f.x.array[:] = values[:, k]
+        return fields
+
     def cell_fields(self):
         """Interpolate the cell-centre Cauchy stress and deformed centre (DG0)."""
         self.sigma.interpolate(self._sigma_expr)
