@@ -16,6 +16,7 @@ import pytest
 import ab_models
 import coupling
 from multiscale import cli, resume
+from test_fe_mpi import mpirun_command
 
 #: keys of summary.json that are measured times or memory, not model results
 TIMING = ("s_per_newton_iteration", "timings", "peak_rss_mib")
@@ -33,13 +34,25 @@ def results(summary):
     return summary
 
 
-def multiscale(*args, kill=None):
+def flat(summary, prefix=""):
+    """{path: value} of the leaves of a JSON document."""
+    if isinstance(summary, dict):
+        return {k: v for key, val in summary.items() for k, v in flat(val, f"{prefix}/{key}").items()}
+    if isinstance(summary, list):
+        return {k: v for i, val in enumerate(summary) for k, v in flat(val, f"{prefix}[{i}]").items()}
+    return {prefix: summary}
+
+
+def multiscale(*args, kill=None, ranks=1):
     env = dict(os.environ, NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
     env.pop(resume.KILL_ENV, None)
     if kill:
         env[resume.KILL_ENV] = kill
-    return subprocess.run([sys.executable, "-m", "multiscale", *args, "--no-progress"], env=env,
-                          capture_output=True, text=True, timeout=600)
+    cmd = [sys.executable, "-m", "multiscale", *args, "--no-progress"]
+    if ranks > 1:
+        names = [name for name in (resume.KILL_ENV, "NUMBA_NUM_THREADS") if name in env]
+        cmd = mpirun_command(ranks) + [arg for name in names for arg in ("-x", name)] + cmd
+    return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
 
 
 @pytest.mark.slow
@@ -61,6 +74,30 @@ def test_killed_runs_resume_to_the_uninterrupted_summary(tmp_path):
         assert not any((out / name).exists() for name in resume.RESTART_FILES)
     # the kill points were where they were meant to be
     assert record["resumed"][0]["checkpoints"] == ["drive-step-0001.h5", "drive-step-0002.h5", "equilibrate.h5"]
+
+
+@pytest.mark.mpi
+@pytest.mark.slow
+def test_fe_killed_under_two_ranks_resumes_under_two_ranks(tmp_path):
+    """Two ranks repeat themselves only to round-off (the parallel LU and reductions): two
+    uninterrupted runs differ by ~1e-13 relative, so the resumed run is compared to that."""
+    whole = multiscale("run", "coarse", "--out", str(tmp_path / "whole"), ranks=2)
+    assert whole.returncode == 0, whole.stderr[-2000:]
+    killed = multiscale("run", "coarse", "--out", str(tmp_path / "out"), kill="fe_step:1", ranks=2)
+    assert killed.returncode != 0 and not (tmp_path / "out").exists()
+    assert multiscale("run", "--resume", str(tmp_path / "out")).returncode == 2  # not with 1 rank
+    resumed = multiscale("run", "--resume", str(tmp_path / "out"), ranks=2)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    record = json.loads((tmp_path / "out" / resume.RECORD).read_text())
+    assert record["resumed"][0]["fe_steps_done"] == 1
+    a = flat(results(json.loads((tmp_path / "whole" / "summary.json").read_text())))
+    b = flat(results(json.loads((tmp_path / "out" / "summary.json").read_text())))
+    assert a.keys() == b.keys()
+    for key, value in a.items():
+        if isinstance(value, float):
+            assert b[key] == pytest.approx(value, rel=1e-9, abs=1e-15), key
+        else:
+            assert b[key] == value, key
 
 
 def fake_stage(tmp_path, name="out", pid="999999999", **record):
