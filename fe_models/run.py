@@ -117,14 +117,10 @@ def _resume_ramp(problem, femesh, steps_dir, comm) -> tuple[_Ramp, tuple | None]
     done = comm.bcast(history.completed_steps(steps_dir, comm.size) if comm.rank == 0 else None, root=0)
     step = None
     for k in range(1, done + 1):
-        try:
-            step = history.read_step(steps_dir, k, comm.rank)
-        except (OSError, KeyError, ValueError) as exc:
-            raise FEInputError(f"{history.step_path(steps_dir, k, comm.rank)}: damaged restart "
-                               f"file ({exc}); remove the run's staging folder and start again") from None
-        if step["u_local"].shape != problem.u.x.array.shape:
-            raise FEInputError(f"{history.step_path(steps_dir, k, comm.rank)}: written by another "
-                               "mesh partition; resume with the same number of MPI ranks")
+        step, error = _read_step(steps_dir, k, problem, comm.rank)
+        errors = [e for e in comm.allgather(error) if e]  # every rank stops on any rank's error
+        if errors:
+            raise FEInputError(errors[0])
         ramp.loads.append(step["record"]["load"])
         ramp.pressures_mpa.append(step["record"]["pressure_mpa"])
         if comm.rank == 0:
@@ -134,6 +130,18 @@ def _resume_ramp(problem, femesh, steps_dir, comm) -> tuple[_Ramp, tuple | None]
         return ramp, None
     problem.restore(step["u_local"], step["solver"])
     return ramp, tuple(step["position"])
+
+
+def _read_step(steps_dir, k, problem, rank):
+    """(this rank's file of load step k, None) or (None, the error message)."""
+    path = history.step_path(steps_dir, k, rank)
+    try:
+        step = history.read_step(steps_dir, k, rank)
+    except (OSError, KeyError, ValueError) as exc:
+        return None, f"{path}: damaged restart file ({exc}); remove the run's staging folder and start again"
+    if step["u_local"].shape != problem.u.x.array.shape:
+        return None, f"{path}: written by another mesh partition; resume with the same number of MPI ranks"
+    return step, None
 
 
 def _ramp(problem, gather, femesh, loading, comm, progress, steps_dir=None, on_step=None) -> _Ramp:
