@@ -48,6 +48,8 @@ from .mesh import END_X0, END_X1, LUMEN
 from .multigrid import TubeMultigrid, tube_shape
 from .settings import LINEAR_SOLVERS, SolverSettings
 
+#: cylindrical stress components of the ParaView output (``cylindrical_stress_fields``)
+CYLINDRICAL_COMPONENTS = ("rr", "tt", "xx", "rt", "rx", "tx")
 AUTO_DIRECT_DOFS = 1_500_000   # beyond this the LU's memory (~2 GB per 250k dofs) grows
 # auto on a serial tube_mesh: gmg beyond this. Measured to 258k dofs, gmg's cost per Newton
 # iteration grows as dofs^1.05 and the lagged LU's as dofs^1.42 (upper halves of the
@@ -185,6 +187,8 @@ class PressurizedTube:
         self.centre = dolfinx.fem.Function(compat.vector_dg0_space(mesh), name="centre")
         self._sigma_expr = compat.expression(cauchy_stress(F, J, c, self.d1), [[0.5, 0.5, 0.5]])
         self._centre_expr = compat.expression(ufl.SpatialCoordinate(mesh) + u, [[0.5, 0.5, 0.5]])
+        self._cauchy = cauchy_stress(F, J, c, self.d1)
+        self._cylindrical = None          # (expression, fields) of cylindrical_stress_fields
 
     def _unit_load_norm(self):
         """|f_ext| per unit pressure, Dirichlet rows removed (scales the Newton tolerance)."""
@@ -318,6 +322,9 @@ class PressurizedTube:
         self._need_pc = True
         self._want_pc = False
         self._its_after_setup = None
+        # (local u, pressure MPa) of the Jacobians the preconditioner was built from: the
+        # first build (the factorisation's analysis) and the latest (restart_state)
+        self._pc_sources = []
 
     # ------------------------------------------------------------------ Newton
     def _residual(self):
@@ -340,6 +347,8 @@ class PressurizedTube:
             ksp.setTolerances(rtol=rtol)
             pc.setReusePreconditioner(not self._need_pc)
         setup = self._need_pc or self.linear == "mumps"
+        if self._need_pc and self.linear != "mumps":
+            self._note_pc_source()
         ksp.solve(self.b, self.dx)
         its = ksp.getIterationNumber()
         reason = ksp.getConvergedReason()
@@ -359,6 +368,40 @@ class PressurizedTube:
                 if reason < 0 or its > limit:
                     self._need_pc = True
         return its, reason, setup
+
+    def _note_pc_source(self):
+        """Remember the state whose Jacobian the preconditioner is about to be built from."""
+        source = (self.u.x.array.copy(), float(self.pressure.value))
+        self._pc_sources = self._pc_sources[:1] + [source]
+
+    def restart_state(self):
+        """What a restarted ramp needs besides u (``restore``): the preconditioner's flags
+        and source states, the Newton counters and the iteration log. Arrays are this
+        rank's local dof values."""
+        return {"need_pc": self._need_pc, "want_pc": self._want_pc,
+                "its_after_setup": self._its_after_setup,
+                "pc_sources": [(u.copy(), p) for u, p in self._pc_sources],
+                "newton_iterations": self.newton_iterations, "cutbacks": self.cutbacks,
+                "iteration_log": [dict(r) for r in self.iteration_log]}
+
+    def restore(self, u_local, state):
+        """Set u (this rank's local dof values) and the solver state of ``restart_state``.
+        The preconditioner is rebuilt from the same Jacobians as before (the first one for
+        the factorisation's analysis, then the latest), so the restarted ramp repeats the
+        uninterrupted one bit for bit."""
+        for u_src, p_src in state["pc_sources"]:
+            self.u.x.array[:] = u_src
+            self.pressure.value = PETSc.ScalarType(p_src)
+            self._jacobian()
+            self.ksp.getPC().setReusePreconditioner(False)
+            self.ksp.setUp()
+        self._pc_sources = [(u.copy(), p) for u, p in state["pc_sources"]]
+        self.u.x.array[:] = u_local
+        self.u.x.scatter_forward()
+        self._need_pc, self._want_pc = state["need_pc"], state["want_pc"]
+        self._its_after_setup = state["its_after_setup"]
+        self.newton_iterations, self.cutbacks = state["newton_iterations"], state["cutbacks"]
+        self.iteration_log = [dict(r) for r in state["iteration_log"]]
 
     def timing_summary(self):
         """Totals over the Newton iterations so far (seconds, counts)."""
@@ -425,21 +468,28 @@ class PressurizedTube:
             r_prev = r
         raise AssertionError("unreachable")
 
-    def pressurize(self, pressure_mpa, load_steps, max_cutbacks, on_step=None):
+    def pressurize(self, pressure_mpa, load_steps, max_cutbacks, on_step=None, start=None):
         """Ramp the lumen pressure to ``pressure_mpa`` in ``load_steps`` equal steps.
 
-        ``on_step(record, u)`` is called after every converged nominal step. Returns the
-        list of StepRecord (without the reference state).
+        ``on_step(record, u)`` is called after every converged nominal step; the ramp's
+        position after it is ``self.ramp_position`` = (step, load factor, cutback level).
+        ``start``: such a position to continue from (u and the solver state restored by
+        ``restore``); None starts at the reference. Returns the list of StepRecord
+        (without the reference state, and without the steps before ``start``).
         """
         uvec = compat.petsc_vec(self.u)
         saved = uvec.duplicate()
         t = 0.0
         nominal = 1.0 / load_steps
         records = []
-        self.newton_iterations = 0
-        self.cutbacks = 0
         level = 0                         # current number of halvings of the nominal step
-        for k in range(1, load_steps + 1):
+        first = 1
+        if start is None:
+            self.newton_iterations = 0
+            self.cutbacks = 0
+        else:
+            first, t, level = start[0] + 1, start[1], start[2]
+        for k in range(first, load_steps + 1):
             target = k / load_steps if k < load_steps else 1.0
             step_its, step_cuts = 0, 0
             while t < target - 1e-14:
@@ -471,12 +521,35 @@ class PressurizedTube:
             rec = StepRecord(load=target, pressure_mpa=target * pressure_mpa,
                              newton_iterations=step_its, cutbacks=step_cuts)
             records.append(rec)
+            self.ramp_position = (k, t, level)
             if on_step is not None:
                 on_step(rec, self.u)
         saved.destroy()
         return records
 
     # ------------------------------------------------------------------ post-processing
+    def cylindrical_stress_fields(self):
+        """The cell-centre Cauchy stress in cylindrical components about the x axis at the
+        current u: six DG0 functions (MPa) ``CYLINDRICAL_COMPONENTS`` (r radial, t
+        circumferential, x axial; bases at the deformed cell centre). Compiled on first use."""
+        if self._cylindrical is None:
+            X = ufl.SpatialCoordinate(self.mesh) + self.u
+            r = ufl.sqrt(X[1] * X[1] + X[2] * X[2])
+            e = {"r": ufl.as_vector([0.0, X[1] / r, X[2] / r]), "t": ufl.as_vector([0.0, -X[2] / r, X[1] / r]),
+                 "x": ufl.as_vector([1.0, 0.0, 0.0])}
+            parts = [ufl.dot(e[a], ufl.dot(self._cauchy, e[b])) for a, b in CYLINDRICAL_COMPONENTS]
+            space = compat.vector_dg0_space(self.mesh, len(parts))
+            fields = [dolfinx.fem.Function(compat.scalar_dg0_space(self.mesh), name=f"stress_{n}_mpa")
+                      for n in CYLINDRICAL_COMPONENTS]
+            self._cylindrical = (compat.expression(ufl.as_vector(parts), [[0.5, 0.5, 0.5]]),
+                                 dolfinx.fem.Function(space), fields)
+        expr, packed, fields = self._cylindrical
+        packed.interpolate(expr)
+        values = packed.x.array.reshape(-1, len(fields))   # DG0: the same cell dofs in both spaces
+        for k, f in enumerate(fields):
+            f.x.array[:] = values[:, k]
+        return fields
+
     def cell_fields(self):
         """Interpolate the cell-centre Cauchy stress and deformed centre (DG0)."""
         self.sigma.interpolate(self._sigma_expr)

@@ -3,6 +3,7 @@
     multiscale run [SCENE] --out DIR [--set section.key=value ...] [--overwrite]
                    [--allow-unconverged] [--force]
     multiscale run [SCENE] --dry-run [--set ...]     (sizes, memory, time; no --out needed)
+    multiscale run --resume DIR             (continue a killed run: multiscale.resume)
     multiscale calibrate fe|agents ...      (see `multiscale calibrate fe --help`)
     multiscale scenes                       (the built-in scenes: cells, agents, estimated time)
     multiscale keys                         (every scene key, unit and default: docs/scene-keys.md)
@@ -26,10 +27,10 @@ from mpi4py import MPI
 from .calibrate import agents_main, fe_main
 from .checks import check_memory
 from .dryrun import describe, estimate
-from .errors import OutputError, install_sigterm_handler, prepare_agreement, reporting_errors
+from .errors import OutputError, SceneError, install_sigterm_handler, prepare_agreement, reporting_errors
 from .import_fe import convert
+from .pipeline import resume_staged, run_staged
 from .provenance import provenance_lines, read_run_summary
-from .pipeline import run_staged
 from .scene import builtin_scenes, load_scene, scene_keys_document
 
 
@@ -40,7 +41,9 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a scene (FE -> agents -> coupling -> analysis)")
     run.add_argument("scene", nargs="?", default=None,
                      help="scene TOML file or built-in scene name (default: the embedded default)")
-    run.add_argument("--out", type=Path, help="output folder (required unless --dry-run)")
+    run.add_argument("--out", type=Path, help="output folder (required unless --dry-run or --resume)")
+    run.add_argument("--resume", type=Path, metavar="OUT",
+                     help="continue the killed run of OUT from its staging folder (same scene, code and ranks)")
     run.add_argument("--set", dest="overrides", action="append", default=[],
                      metavar="SECTION.KEY=VALUE", help="override a scene key (repeatable)")
     run.add_argument("--overwrite", action="store_true",
@@ -85,7 +88,22 @@ def _import_fe_parser(sub) -> None:
     imp.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
 
 
+def _resume(args) -> int:
+    """`run --resume OUT`: the scene comes from the killed run's staging folder."""
+    if args.scene is not None or args.overrides or args.out is not None or args.overwrite or args.dry_run:
+        raise SceneError("--resume: takes no SCENE, --set, --out, --overwrite or --dry-run (the "
+                         "killed run's own scene and folder are used)")
+    out = args.resume.resolve()
+    summary = resume_staged(out, comm=MPI.COMM_WORLD, progress=not args.no_progress,
+                            allow_unconverged=args.allow_unconverged)
+    if MPI.COMM_WORLD.rank == 0:
+        _print_summary(summary, out)
+    return 0
+
+
 def _run(args) -> int:
+    if args.resume is not None:
+        return _resume(args)
     comm = MPI.COMM_WORLD
     scene = load_scene(args.scene, args.overrides)
     if args.dry_run:
@@ -93,7 +111,7 @@ def _run(args) -> int:
             print(describe(scene))
         return 0
     if args.out is None:
-        raise OutputError("--out: an output folder is required (or --dry-run)")
+        raise OutputError("--out: an output folder is required (or --dry-run, or --resume OUT)")
     check_memory(scene, args.force)
     out = args.out.resolve()
     summary = run_staged(scene, out, args.overwrite, comm=comm, progress=not args.no_progress,

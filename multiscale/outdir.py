@@ -8,7 +8,7 @@ fails or is killed leaves OUT exactly as it was.
 Every run output holds the marker file RUN_MARKER; `--overwrite` replaces only a folder
 that is a run output (`MARKERS`) or empty, never any other folder. Staging and set-aside folders of
 processes that no longer run (killed runs) are removed by the next run into the same parent
-folder (`remove_stale`).
+folder (`remove_stale`), except killed runs that `multiscale run --resume` can continue.
 """
 from __future__ import annotations
 
@@ -25,6 +25,8 @@ RUN_MARKER = ".multiscale-run"
 #: files that mark a folder as a run's output: RUN_MARKER, or in the output of a run made
 #: before the marker existed, a summary.json of a run (with "scene" and "fe")
 MARKERS = (RUN_MARKER, "summary.json")
+#: the restart record of a staging folder (`multiscale.resume.RECORD`)
+RESUME_RECORD = "resume.json"
 _LEFTOVER = re.compile(r"^\.(?P<name>.+)\.(?:staging|old)-(?P<pid>\d+)$")
 
 
@@ -68,31 +70,44 @@ def make_staging(out: Path, token: str) -> Path:
     return stage
 
 
-def _alive(pid: int) -> bool:
+def process_alive(pid: int | str) -> bool:
+    """True while the process `pid` runs (a token that is no process id: False)."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        os.kill(int(pid), 0)
+    except (ValueError, ProcessLookupError):
         return False
     except PermissionError:
         return True
     return True
 
 
-def remove_stale(parent: Path, keep: Path | None = None) -> list[Path]:
-    """Remove the staging (`.NAME.staging-PID`) and set-aside (`.NAME.old-PID`) folders in
-    `parent` whose process PID no longer runs; returns the folders removed."""
-    removed = []
+def run_name(leftover: Path) -> str:
+    """NAME of a leftover folder `.NAME.staging-PID` or `.NAME.old-PID`."""
+    match = _LEFTOVER.match(leftover.name)
+    return match["name"] if match else leftover.name
+
+
+def remove_stale(out: Path) -> list[tuple[Path, bool]]:
+    """Clear the leftovers of dead processes beside OUT before a new run into OUT: staging
+    (`.NAME.staging-PID`) and set-aside (`.NAME.old-PID`) folders whose process PID no
+    longer runs. A staging folder holding RESUME_RECORD of another NAME is a killed run that
+    `multiscale run --resume` can continue: it is kept; every other leftover is removed
+    (the new run into OUT supersedes OUT's own killed run). Returns [(folder, kept)]."""
+    parent, done = out.parent, []
     if not parent.is_dir():
-        return removed
+        return done
     for path in sorted(parent.iterdir()):
         match = _LEFTOVER.match(path.name)
-        if match is None or not path.is_dir() or path == keep or _alive(int(match["pid"])):
+        if match is None or not path.is_dir() or process_alive(match["pid"]):
             continue
         if ".old-" in path.name and not (parent / match["name"]).exists():
             continue  # killed between the two renames of `commit`: this is the only copy
+        if ".staging-" in path.name and match["name"] != out.name and (path / RESUME_RECORD).is_file():
+            done.append((path, True))
+            continue
         shutil.rmtree(path, ignore_errors=True)
-        removed.append(path)
-    return removed
+        done.append((path, False))
+    return done
 
 
 def commit(stage: Path, out: Path) -> None:

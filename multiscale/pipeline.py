@@ -11,6 +11,7 @@ asked of the scene's `WallGeometry` (`multiscale.geometry`).
 """
 from __future__ import annotations
 
+import json
 import os
 import resource
 import shutil
@@ -26,7 +27,7 @@ import numpy as np
 from ab_models import symmetry
 from mpi4py import MPI
 
-from . import __version__, checks, outdir
+from . import __version__, checks, outdir, resume
 from .atomic import atomic_path, write_json, write_text
 from .binning import COMPONENTS, BinGrid, compare_bins
 from .bond_parameters import bond_parameters
@@ -108,17 +109,60 @@ class Measured:
 def run_staged(scene: dict, out: Path, overwrite: bool = False, comm=None, progress: bool = True,
                allow_unconverged: bool = False) -> dict:
     """Run the scene into a staging folder beside `out` and swap it in only when complete
-    (`multiscale.outdir`); a failed run leaves `out` as it was. The checks of
-    `multiscale.checks` stop a run whose result would be wrong (ResultCheckError) unless
-    `allow_unconverged`, which keeps it with summary["warnings"]. Returns the summary."""
+    (`multiscale.outdir`); a failed run leaves `out` as it was, a killed one its staging
+    folder for `resume_staged` (`multiscale.resume`). The checks of `multiscale.checks` stop
+    a run whose result would be wrong (ResultCheckError) unless `allow_unconverged`, which
+    keeps it with summary["warnings"]. Returns the summary."""
     comm = MPI.COMM_WORLD if comm is None else comm
     out = Path(out).resolve()
     verdict = checks.Verdict(allow_unconverged)
     token = str(os.getpid()) if comm.rank == 0 else None
-    stage = on_root(comm, lambda: _prepare_output(scene, out, overwrite, token, verdict))
+    stage = on_root(comm, lambda: _prepare_output(scene, out, overwrite, token, comm.size, verdict))
+    return _run_and_commit(scene, stage, out, comm, progress, verdict)
+
+
+def resume_staged(out: Path, comm=None, progress: bool = True, allow_unconverged: bool = False) -> dict:
+    """Continue the killed run of `out` from its staging folder (`multiscale.resume`) with
+    the scene stored there; returns the summary (equal to the uninterrupted run's)."""
+    comm = MPI.COMM_WORLD if comm is None else comm
+    out = Path(out).resolve()
+    verdict = checks.Verdict(allow_unconverged)
+    token = str(os.getpid()) if comm.rank == 0 else None
+
+    def take_over():
+        taken = resume.take_over(resume.find_stage(out), out, token, comm.size)
+        outdir.check_target(out, taken[1])
+        return taken
+
+    scene, _, stage = on_root(comm, take_over)
+    return _run_and_commit(scene, stage, out, comm, progress, verdict)
+
+
+def _prepare_output(scene: dict, out: Path, overwrite: bool, token: str, ranks: int, verdict) -> Path:
+    """Rank 0: check OUT and the scene, remove stale staging folders, make the staging one
+    with its restart record (`multiscale.resume`)."""
+    outdir.check_target(out, overwrite)
+    checks.check_scene(scene, verdict)
+    for path, kept in outdir.remove_stale(out):
+        if kept:
+            print(f"multiscale: kept {path}, a killed run that `multiscale run --resume "
+                  f"{path.parent / outdir.run_name(path)}` continues (delete it to discard it)", flush=True)
+        else:
+            print(f"multiscale: removed {path}, left by a run that no longer runs", flush=True)
+    stage = outdir.make_staging(out, token)
+    resume.write_record(stage, scene, ranks, overwrite)
+    return stage
+
+
+def _run_and_commit(scene: dict, stage: Path, out: Path, comm, progress: bool, verdict) -> dict:
+    """Run into `stage` (restartable) and swap it in as `out`; any failure removes `stage`."""
+    def commit():
+        resume.remove_restart_files(stage)
+        outdir.commit(stage, out)
+
     try:
-        summary = run_scene(scene, stage, comm=comm, progress=progress, verdict=verdict)
-        on_root(comm, lambda: outdir.commit(stage, out))
+        summary = run_scene(scene, stage, comm=comm, progress=progress, verdict=verdict, restartable=True)
+        on_root(comm, commit)
     except BaseException:
         if comm.rank == 0:
             outdir.discard(stage)
@@ -126,35 +170,32 @@ def run_staged(scene: dict, out: Path, overwrite: bool = False, comm=None, progr
     return summary
 
 
-def _prepare_output(scene: dict, out: Path, overwrite: bool, token: str, verdict) -> Path:
-    """Rank 0: check OUT and the scene, remove stale staging folders, make the staging one."""
-    outdir.check_target(out, overwrite)
-    checks.check_scene(scene, verdict)
-    for path in outdir.remove_stale(out.parent):
-        print(f"multiscale: removed {path}, left by a run that no longer runs", flush=True)
-    return outdir.make_staging(out, token)
-
-
-def run_scene(scene: dict, stage: Path, comm=None, progress: bool = True, verdict=None) -> dict:
+def run_scene(scene: dict, stage: Path, comm=None, progress: bool = True, verdict=None,
+              restartable: bool = False) -> dict:
     """Run the whole scene into `stage` (an empty folder); return the summary dict. A scene
-    whose output.items need no agents (`multiscale.scene.needs_agents`) runs the FE alone."""
+    whose output.items need no agents (`multiscale.scene.needs_agents`) runs the FE alone.
+    With ``restartable`` the FE stage and the drive save their progress in `stage` and
+    continue from what an earlier, killed run into the same folder saved (`multiscale.resume`)."""
     comm = MPI.COMM_WORLD if comm is None else comm
     verdict = checks.Verdict() if verdict is None else verdict
     t_start = time.perf_counter()
     if scene["coupling"]["fe_history"]:
         fe = imported_fe(scene, stage, comm)
+    elif restartable:
+        fe = run_fe_restartable(scene, stage, comm, progress)
     else:
         fe = run_fe(scene, stage, comm, progress)
     # The other ranks wait here for rank 0's agent part; they learn of its failure too.
-    return on_root(comm, lambda: _after_fe(scene, stage, fe, progress, t_start, verdict))
+    return on_root(comm, lambda: _after_fe(scene, stage, fe, progress, t_start, verdict, restartable))
 
 
-def _after_fe(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: float, verdict) -> dict:
+def _after_fe(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: float, verdict,
+              restartable: bool) -> dict:
     """Rank 0: check the FE history, run the agents when asked, write the summary."""
     checks.check_fe_history(coupling.read_fe_history(fe.history_path), verdict)
     if not needs_agents(scene):
         return finish_summary(scene, stage, fe, fe_only_summary(scene, fe), t_start, verdict)
-    return run_agents(scene, stage, fe, progress, t_start, verdict)
+    return run_agents(scene, stage, fe, progress, t_start, verdict, restartable)
 
 
 def fe_only_summary(scene: dict, fe: FEResult) -> dict:
@@ -167,8 +208,8 @@ def fe_only_summary(scene: dict, fe: FEResult) -> dict:
 
 
 def finish_summary(scene: dict, stage: Path, fe: FEResult, summary: dict, t_start: float, verdict) -> dict:
-    """Add wall time, peak memory and the warnings (first key) to the summary; drop the FE
-    history when not asked for; write summary.json when asked for."""
+    """Add wall time, peak memory, provenance and the warnings (first key) to the summary;
+    drop the FE history when not asked for; write summary.json when asked for."""
     items = set(scene["output"]["items"])
     summary["wall_s"] = time.perf_counter() - t_start
     summary["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -182,7 +223,8 @@ def finish_summary(scene: dict, stage: Path, fe: FEResult, summary: dict, t_star
     return summary
 
 
-def run_agents(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: float, verdict=None) -> dict:
+def run_agents(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: float, verdict=None,
+               restartable: bool = False) -> dict:
     """Rank 0: the agent part of the data flow on the FE history, the files, the summary."""
     verdict = checks.Verdict() if verdict is None else verdict
     items = set(scene["output"]["items"])
@@ -195,11 +237,13 @@ def run_agents(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: 
     bonded = bond(scene, geometry, planes, seeded, progress)
     checks.check_convergence(stage_reports(bonded=bonded), verdict)
     operator = locate(scene, history, bonded)
-    driven = drive(scene, geometry, history, bonded, operator, progress)
+    driven = drive(scene, geometry, history, bonded, operator, progress,
+                   stage / resume.CHECKPOINTS if restartable else None)
     checks.check_convergence(stage_reports(driven=driven), verdict)
     measured = measure(scene, geometry, history, driven, t0, analysis=bool(items & ANALYSIS_ITEMS))
     if items & ANALYSIS_ITEMS:
         checks.check_bins(measured.stress, verdict)
+    resume.kill_point("write")
     write_s = write(scene, stage, items, bonded, measured, verdict.warnings)
     summary = assemble_summary(scene, fe, planes, seeded, bonded, driven, measured, write_s)
     return finish_summary(scene, stage, fe, summary, t_start, verdict)
@@ -302,6 +346,23 @@ def check_history_against_scene(scene: dict, history, source: Path) -> None:
     if not history.has_stress and no_stress:
         raise SceneError(f"output.items: {', '.join(no_stress)} need the FE cell stress, which coupling.fe_history "
                          f"{source} does not hold; leave them out (the run then gives the radii only)")
+
+
+def run_fe_restartable(scene: dict, stage: Path, comm, progress: bool) -> FEResult:
+    """`run_fe` saving each load step in `stage` and continuing after those already saved;
+    skipped when `stage` holds the complete FE stage (its summary blocks and history)."""
+    history_path, done = stage / "fe_history.h5", stage / resume.FE_RESULT
+    complete = comm.bcast(done.is_file() and history_path.is_file() if comm.rank == 0 else None, root=0)
+    if complete:
+        blocks = json.loads(done.read_text())
+        return FEResult(material=blocks["material"], fe=blocks["fe"], history_path=history_path)
+    blocks = fe_models.run_pressurization(fe_settings(scene), stage, comm=comm, progress=progress,
+                                          restartable=True, on_step=lambda k: resume.kill_point("fe_step"))
+    if comm.rank == 0:
+        write_json(done, blocks)
+    comm.barrier()
+    resume.kill_point("fe_done")
+    return FEResult(material=blocks["material"], fe=blocks["fe"], history_path=history_path)
 
 
 def min_distance(scene: dict) -> float:
@@ -430,18 +491,25 @@ def locate(scene: dict, history, bonded: Bonded) -> coupling.TrilinearInterpolat
                                         snap_tolerance=scene["agents"]["radius_mm"])
 
 
-def drive(scene: dict, geometry: WallGeometry, history, bonded: Bonded, operator, progress: bool) -> Driven:
+def drive(scene: dict, geometry: WallGeometry, history, bonded: Bonded, operator, progress: bool,
+          checkpoint_dir: Path | None = None) -> Driven:
     """Drive the tissue along the FE history, fix its lumen layer (and ends) and equilibrate
-    (``coupling.drive_tissue``)."""
+    (``coupling.drive_tissue``); with ``checkpoint_dir`` checkpointed there and continued
+    from the checkpoints already there."""
     c = scene["coupling"]
     report = coupling.drive_tissue(
         bonded.tissue, bonded.field, history, operator, ends=scene["loading"]["ends"],
         near_lumen=geometry.near_lumen, lumen_depth=c["lumen_depth_mm"] or None, substeps=c["substeps"],
         relax_iterations=c["relax_iterations"], tol=c["equilibrium_tol"],
         max_iterations=c["max_iterations"], progress=progress, mirror_ends=c["mirror_ends"],
-        nlist=bonded.nlist)
+        nlist=bonded.nlist, checkpoint_dir=checkpoint_dir, checkpoint_every=c["checkpoint_every"],
+        on_checkpoint=_checkpoint_kill_point)
     return Driven(tissue=bonded.tissue, field=bonded.field, nlist=bonded.nlist, operator=operator,
                   report=report)
+
+
+def _checkpoint_kill_point(path: Path) -> None:
+    resume.kill_point("equilibrate" if path.name == "equilibrate.h5" else "drive_step")
 
 
 def measure(scene: dict, geometry: WallGeometry, history, driven: Driven, t0: float,

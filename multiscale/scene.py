@@ -180,6 +180,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
                           "import-fe`) that drives the agents instead of the FE stage; empty runs the FE. "
                           "Its mesh, material and load steps are taken from the file; geometry.*, "
                           "loading.ends and loading.pressure_kpa must agree with it (docs/coupling.md)."),
+        "checkpoint_every": Key(1000, int, "-", "Iterations between two checkpoints of the "
+                                "final equilibration (restart with `multiscale run --resume`); "
+                                "the drive is also checkpointed after each FE load step.",
+                                *_int_range(1, 10**8)),
         "mirror_ends": Key(False, bool, "-", "Mirror the agents across the two end planes "
                            "(x' = 2 x_end - x) instead of fixing the end agents axially, so a short "
                            "slab models the mid-length of a long tube; only with loading.ends = "

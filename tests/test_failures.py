@@ -35,7 +35,7 @@ def run_main(capsys, *args):
 
 def no_run(monkeypatch, action=None):
     """Replace the computation by `action(stage)` (default: write a summary)."""
-    def fake(scene, stage, comm=None, progress=True, verdict=None):
+    def fake(scene, stage, comm=None, progress=True, verdict=None, restartable=False):
         if action is not None:
             action(stage)
         write_json(stage / "summary.json", {"scene": scene["name"]})
@@ -197,13 +197,19 @@ def test_stale_staging_folders_of_dead_runs_are_removed_and_said(capsys, tmp_pat
     stale = [tmp_path / f".a.staging-{dead.pid}", tmp_path / f".b.old-{dead.pid}"]
     alive = tmp_path / f".c.staging-{os.getppid()}"
     orphan = tmp_path / f".gone.old-{dead.pid}"  # killed between the two renames: the only copy
-    for path in [*stale, alive, orphan]:
+    resumable = tmp_path / f".d.staging-{dead.pid}"  # a killed run that --resume can continue
+    own = tmp_path / f".new.staging-{dead.pid}"  # the new run's own killed predecessor
+    for path in [*stale, alive, orphan, resumable, own]:
         path.mkdir()
+    for path in (resumable, own):
+        (path / outdir.RESUME_RECORD).write_text("{}")
+    stale.append(own)
     (tmp_path / "b").mkdir()
     code, out, _ = run_main(capsys, "run", "coarse", "--out", str(tmp_path / "new"))
     assert code == 0
     assert all(not p.exists() and f"removed {p}" in out for p in stale)
     assert alive.exists() and orphan.exists()
+    assert resumable.exists() and f"kept {resumable}" in out and "--resume" in out
 
 
 def test_read_only_output_folder_is_one_line_exit_2(capsys, tmp_path, monkeypatch):

@@ -44,7 +44,7 @@ def test_failed_run_leaves_earlier_results(tmp_path, monkeypatch):
     (out / "summary.json").write_text("old")
     (out / outdir.RUN_MARKER).write_text("")
 
-    def boom(scene, stage, comm=None, progress=True, verdict=None):
+    def boom(scene, stage, comm=None, progress=True, verdict=None, restartable=False):
         (stage / "summary.json").write_text("half")
         raise OutputError("simulated failure after a partial write")
 
