@@ -132,9 +132,9 @@ def _check_inputs(tissue, history, W: _Applier, ends, near_lumen, lumen_depth):
 
 
 def _follow_history(tissue, field, history: FEHistory, W: _Applier, report: DriveReport, substeps: int,
-                    relax_iterations: int, progress: bool, nlist) -> None:
+                    relax_iterations: int, progress: bool, nlist, on_step=None) -> None:
     """Move the agents through the FE load steps 1..S-1 (``ab_models.follow_trajectory``),
-    recording each step in ``report``."""
+    recording each step in ``report``; ``on_step`` (if given) after each step but the last."""
     disp = history.displacement
     bar = tqdm(total=disp.shape[0] - 1, desc="drive (FE load steps)", unit="step") if progress else None
     try:
@@ -158,6 +158,8 @@ def _follow_history(tissue, field, history: FEHistory, W: _Applier, report: Driv
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(deviation_mm=f"{dev:.2e}")
+            if on_step is not None and s < disp.shape[0] - 1:
+                on_step(s, float(history.pressure_mpa[s]) * 1e3, tissue)
     finally:
         if bar is not None:
             bar.close()
@@ -192,7 +194,8 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str,
                  near_lumen: Callable[[np.ndarray, float], np.ndarray], lumen_depth: float | None = None,
                  substeps: int = 4, relax_iterations: int = 50,
                  tol: float = 1e-3, max_iterations: int = 20000, progress: bool = True,
-                 method: str = "fire", mirror_ends: bool = False, nlist=None) -> DriveReport:
+                 method: str = "fire", mirror_ends: bool = False, nlist=None,
+                 on_step: Callable | None = None) -> DriveReport:
     """Drive ``tissue`` (ab_models.Tissue, changed in place) along the FE history (paper §2.3).
 
     operator: W (M real agents × N FE nodes) built on ``tissue.reference[:tissue.n_real]``
@@ -207,7 +210,10 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str,
     the final ``ab_models.equilibrate``. mirror_ends: the tissue has images across the end
     planes (ends must be "fixed"); end agents are then left free. nlist: the tissue's
     ``ab_models.NeighbourList`` to keep using (None: one is built here and used for every
-    step). Returns a :class:`DriveReport`.
+    step). on_step(step, pressure_kpa, tissue): called after each load step's relaxation
+    with the history's step index (1..S-1), its lumen pressure (kPa) and the tissue
+    (mirrored, positions in mm; read it, do not change it); for the last step after the
+    final equilibration. Returns a :class:`DriveReport`.
     """
     t_start = time.perf_counter()
     W = _Applier(operator, tissue.images)
@@ -219,7 +225,7 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str,
     report = DriveReport(lumen_depth_mm=depth)
     if nlist is None:
         nlist = ab_models.NeighbourList(tissue)
-    _follow_history(tissue, field, history, W, report, substeps, relax_iterations, progress, nlist)
+    _follow_history(tissue, field, history, W, report, substeps, relax_iterations, progress, nlist, on_step)
     report.drive_wall_s = time.perf_counter() - t_start
 
     final = tissue.reference + W(history.displacement[-1])
@@ -240,5 +246,8 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str,
         r_ab = np.hypot(tissue.positions[:n, 1], tissue.positions[:n, 2])
         r_fe = np.hypot(final[:n, 1], final[:n, 2])
         report.final_max_radial_deviation_mm = float(np.abs(r_ab - r_fe).max())
+    if on_step is not None:
+        last = history.n_steps - 1
+        on_step(last, float(history.pressure_mpa[last]) * 1e3, tissue)
     report.wall_s = time.perf_counter() - t_start
     return report

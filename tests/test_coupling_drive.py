@@ -133,6 +133,27 @@ def test_stretched_bonded_tissue_follows_fe_and_lumen_is_exact():
     assert rep.final_max_radial_deviation_mm < 0.06 * RO
 
 
+def test_on_step_sees_every_load_step_once_the_last_after_equilibration():
+    """on_step(step, pressure_kpa, tissue) runs after each load step 1..S-1 with the history's
+    pressure in kPa; at the last step the tissue is the final, equilibrated one."""
+    nodes, cells = tube()
+    pts = lattice_in_tube(nodes, cells, spacing=2 * R)
+    tissue = ab_models.make_tissue(pts, R)
+    field = ab_models.ForceField(MEDIA)
+    history = affine_history(nodes, cells, [(stretch(1.0, 1.0 + 0.02 * s), np.zeros(3)) for s in range(1, 4)])
+    W = interpolation_operator(nodes, cells, tissue.reference)
+    seen = []
+
+    def on_step(step, pressure_kpa, t):
+        seen.append((step, pressure_kpa, t.positions.copy(), t.mobile.all()))
+
+    drive_tissue(tissue, field, history, W, ends="fixed", near_lumen=near_lumen, progress=False, on_step=on_step)
+    assert [s for s, *_ in seen] == [1, 2, 3]
+    assert [p for _, p, *_ in seen] == pytest.approx(history.pressure_mpa[1:] * 1e3)
+    assert all(mobile for *_, mobile in seen[:-1]) and not seen[-1][3]  # lumen fixed only at the end
+    assert np.array_equal(seen[-1][2], tissue.positions)
+
+
 def test_bad_drive_input():
     nodes, cells = tube()
     pts = lattice_in_tube(nodes, cells, spacing=2.6 * R)
