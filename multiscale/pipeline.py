@@ -14,7 +14,7 @@ from __future__ import annotations
 import os
 import resource
 import time
-from dataclasses import asdict, dataclass, is_dataclass
+from dataclasses import asdict, dataclass, is_dataclass, replace
 from pathlib import Path
 
 import ab_models
@@ -31,13 +31,19 @@ from .binning import COMPONENTS, BinGrid, compare_bins
 from .bond_parameters import bond_parameters
 from .fe_settings import fe_settings
 from .geometry import WallGeometry, geometry_from_scene
-from .report import table_markdown, write_bins_csv, write_heatmaps
+from .render import render_agent_stress, render_fe_stress, shared_range
+from .report import (run_report_markdown, table_markdown, write_bins_csv, write_heatmaps, write_pvd,
+                     write_radii_csv, write_radii_plot)
 
 #: agents snapped onto a symmetry plane keep this x min_distance from each other
 #: (`seed`; pairs from the two sides of the plane could otherwise nearly coincide)
 PLANAR_DISTANCE = 0.8
 #: output items that need the virial stress and the (x, r) bins
-ANALYSIS_ITEMS = frozenset({"virial", "bins", "table", "heatmaps", "agents_vtp"})
+ANALYSIS_ITEMS = frozenset({"virial", "bins", "table", "heatmaps", "agents_vtp", "renders", "agents_series",
+                            "report"})
+#: the agents' ParaView time series: SERIES_FILE lists one SERIES_STEP_FILE per load step
+SERIES_FILE = "agents.pvd"
+SERIES_STEP_FILE = "agents_{step:03d}.vtp"
 
 
 @dataclass(frozen=True)
@@ -156,16 +162,24 @@ def run_agents(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: 
     seeded = relax(scene, geometry, planes, history, seed(scene, geometry, planes, history), progress)
     bonded = bond(scene, geometry, planes, seeded, progress)
     operator = locate(scene, history, bonded)
-    driven = drive(scene, geometry, history, bonded, operator, progress)
+    recorder = StepRecorder(scene, geometry, history, operator, bonded.field,
+                            stage if "agents_series" in items else None)
+    recorder(0, float(history.pressure_mpa[0]) * 1e3, bonded.tissue)  # the reference state
+    driven = drive(scene, geometry, history, bonded, operator, progress, on_step=recorder)
     measured = measure(scene, geometry, history, driven, t0, analysis=bool(items & ANALYSIS_ITEMS))
     write_s = write(scene, stage, items, bonded, measured)
+    step_outputs = write_step_outputs(scene, stage, items, history, measured, recorder)
     summary = assemble_summary(scene, fe, planes, seeded, bonded, driven, measured, write_s)
+    summary["ab"]["radii_per_step"] = recorder.radii
+    summary.update(step_outputs)
     summary["wall_s"] = time.perf_counter() - t_start
     summary["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     if "fe_history" not in items:
         fe.history_path.unlink(missing_ok=True)
     if "summary" in items:
         write_json(stage / "summary.json", summary)
+    if "report" in items:
+        write_text(stage / "report.md", run_report_markdown(summary, scene["loading"]["ends"], stage))
     return summary
 
 
@@ -302,16 +316,17 @@ def locate(scene: dict, history, bonded: Bonded) -> coupling.TrilinearInterpolat
                                         snap_tolerance=scene["agents"]["radius_mm"])
 
 
-def drive(scene: dict, geometry: WallGeometry, history, bonded: Bonded, operator, progress: bool) -> Driven:
+def drive(scene: dict, geometry: WallGeometry, history, bonded: Bonded, operator, progress: bool,
+          on_step=None) -> Driven:
     """Drive the tissue along the FE history, fix its lumen layer (and ends) and equilibrate
-    (``coupling.drive_tissue``)."""
+    (``coupling.drive_tissue``; ``on_step`` is its per-load-step hook, e.g. a `StepRecorder`)."""
     c = scene["coupling"]
     report = coupling.drive_tissue(
         bonded.tissue, bonded.field, history, operator, ends=scene["loading"]["ends"],
         near_lumen=geometry.near_lumen, lumen_depth=c["lumen_depth_mm"] or None, substeps=c["substeps"],
         relax_iterations=c["relax_iterations"], tol=c["equilibrium_tol"],
         max_iterations=c["max_iterations"], progress=progress, mirror_ends=c["mirror_ends"],
-        nlist=bonded.nlist)
+        nlist=bonded.nlist, on_step=on_step)
     return Driven(tissue=bonded.tissue, field=bonded.field, nlist=bonded.nlist, operator=operator,
                   report=report)
 
@@ -327,14 +342,8 @@ def measure(scene: dict, geometry: WallGeometry, history, driven: Driven, t0: fl
     if not analysis:
         return Measured(tissue=real, radii=radii, ab_wall_s=ab_wall_s)
     ta = time.perf_counter()
-    # An agent on a symmetry plane is half inside the domain (a quarter on two planes):
-    # it counts so in the volume per agent and in the bin averages.
     share = symmetry.agent_share(mirrored)
-    volume = None
-    if scene["analysis"]["stress_volume"] == "tissue":
-        volume = geometry.deformed_wall_volume(history) / float(share.sum())
-    virial = ab_models.tissue_virial_stress(mirrored, driven.field, volume=volume,
-                                            nlist=driven.nlist)[:real.n_agents]
+    virial = agent_virial(scene, geometry, history, mirrored, driven.field, driven.nlist)
     ab_cyl = cylindrical_components(real.positions, virial)
     deformed_nodes = history.nodes + history.displacement[-1]
     r_nodes = np.hypot(deformed_nodes[:, 1], deformed_nodes[:, 2])
@@ -348,16 +357,38 @@ def measure(scene: dict, geometry: WallGeometry, history, driven: Driven, t0: fl
                     analysis_s=time.perf_counter() - ta)
 
 
-def surface_radii(scene: dict, geometry: WallGeometry, history, tissue, operator) -> dict:
-    """FE and AB lumen and outer radii (mm) at the last load step. An AB surface radius is
-    the FE one plus the mean radial deviation of the AB surface agents (within one agent
-    diameter of the surface in the reference state) from their FE-interpolated positions."""
-    final_fe = tissue.reference + operator.apply(history.displacement[-1])
+def agent_virial(scene: dict, geometry: WallGeometry, history, mirrored, field, nlist=None) -> np.ndarray:
+    """The real agents' virial stress (n_real,3,3) MPa in the mirrored tissue's state, with
+    the volume per agent of analysis.stress_volume at the last step of ``history``. An agent
+    on a symmetry plane is half inside the domain (a quarter on two planes): it counts so
+    in the volume per agent (and, in `measure`, in the bin averages). ``nlist`` None builds
+    a list of its own (the drive's list is left as it is)."""
+    volume = None
+    if scene["analysis"]["stress_volume"] == "tissue":
+        volume = geometry.deformed_wall_volume(history) / float(symmetry.agent_share(mirrored).sum())
+    return ab_models.tissue_virial_stress(mirrored, field, volume=volume, nlist=nlist)[:mirrored.n_real]
+
+
+def history_until(history, step: int):
+    """The FE history cut after load step ``step`` (its last step is then ``step``: load,
+    pressure, displacement and surface radii; the cell stresses stay the final ones)."""
+    n = step + 1
+    return replace(history, load=history.load[:n], pressure_mpa=history.pressure_mpa[:n],
+                   displacement=history.displacement[:n], inner_radius_mm=history.inner_radius_mm[:n],
+                   outer_radius_mm=history.outer_radius_mm[:n])
+
+
+def surface_radii(scene: dict, geometry: WallGeometry, history, tissue, operator, step: int = -1) -> dict:
+    """FE and AB lumen and outer radii (mm) at load step ``step`` (default the last) for the
+    tissue as it is. An AB surface radius is the FE one plus the mean radial deviation of
+    the AB surface agents (within one agent diameter of the surface in the reference state)
+    from their FE-interpolated positions."""
+    final_fe = tissue.reference + operator.apply(history.displacement[step])
     r_fe = np.hypot(final_fe[:, 1], final_fe[:, 2])
     r_ab = np.hypot(tissue.positions[:, 1], tissue.positions[:, 2])
     depth = 2 * scene["agents"]["radius_mm"]
-    fe_inner = float(history.inner_radius_mm[-1])
-    fe_outer = float(history.outer_radius_mm[-1])
+    fe_inner = float(history.inner_radius_mm[step])
+    fe_outer = float(history.outer_radius_mm[step])
 
     def ab_radius(fe_radius: float, layer: np.ndarray) -> float:
         if not layer.any():
@@ -384,17 +415,88 @@ def write(scene: dict, stage: Path, items: set, bonded: Bonded, measured: Measur
             write_heatmaps(stage / "heatmaps.png", measured.grid, fe_mean, ab_mean,
                            f"Binned intramural stress (MPa), {scene['name']}, ends {ends}")
         if "agents_vtp" in items:
-            tissue = measured.tissue
-            data = {f"{n}_stress_mpa": measured.ab_cylindrical[:, k] for k, n in enumerate(COMPONENTS)}
-            data["pressure_mpa"] = ab_models.virial_pressure(measured.virial)
-            data["displacement_mm"] = tissue.positions - tissue.reference
-            with atomic_path(stage / "agents.vtp") as tmp:
-                ab_models.write_vtp(tmp, tissue, data)
+            write_agents_vtp(stage / "agents.vtp", measured.tissue, measured.virial)
     seconds = time.perf_counter() - t0
     if "agents_h5" in items:
         with atomic_path(stage / "agents.h5") as tmp:
             ab_models.save_tissue(tmp, measured.tissue)
     return seconds
+
+
+def write_agents_vtp(path: Path, tissue, virial: np.ndarray) -> None:
+    """The real agents (``tissue``) as VTK PolyData with point arrays radius and layer
+    (``ab_models.write_vtp``), <component>_stress_mpa and pressure_mpa (virial, MPa),
+    virial_stress_mpa (9 components), displacement_mm (position - reference) and mobile (3
+    flags, 1 = free on that axis)."""
+    cyl = cylindrical_components(tissue.positions, virial)
+    data = {f"{n}_stress_mpa": cyl[:, k] for k, n in enumerate(COMPONENTS)}
+    data["pressure_mpa"] = ab_models.virial_pressure(virial)
+    data["virial_stress_mpa"] = virial
+    data["displacement_mm"] = tissue.positions - tissue.reference
+    data["mobile"] = tissue.mobile
+    with atomic_path(path) as tmp:
+        ab_models.write_vtp(tmp, tissue, data)
+
+
+class StepRecorder:
+    """The drive's per-step hook (``coupling.drive_tissue(on_step=...)``; called once more
+    with step 0 before driving): after each load step the FE and AB surface radii
+    (`surface_radii` at that step, in ``radii``) and, with ``series_dir``, the agents of the
+    ParaView time series (SERIES_STEP_FILE, `write_agents_vtp`, virial stress at that step's
+    relaxed state with a neighbour list of its own). The last step's file is written by
+    `write_step_outputs` from the final measurement."""
+
+    def __init__(self, scene: dict, geometry: WallGeometry, history, operator, field, series_dir: Path | None):
+        self.scene, self.geometry, self.history = scene, geometry, history
+        self.operator, self.field, self.series_dir = operator, field, series_dir
+        self.radii: list[dict] = []       # per step: step, pressure_kpa, fe/ab inner/outer (mm)
+        self.series: list[tuple] = []     # per step: (step, pressure kPa, file name)
+        self.series_s = 0.0
+
+    def __call__(self, step: int, pressure_kpa: float, tissue) -> None:
+        real = symmetry.real_agents(tissue)
+        radii = surface_radii(self.scene, self.geometry, self.history, real, self.operator, step)
+        self.radii.append({"step": int(step), "pressure_kpa": float(pressure_kpa), **radii})
+        if self.series_dir is None:
+            return
+        name = SERIES_STEP_FILE.format(step=step)
+        self.series.append((int(step), float(pressure_kpa), name))
+        if step < self.history.n_steps - 1:
+            t0 = time.perf_counter()
+            virial = agent_virial(self.scene, self.geometry, history_until(self.history, step), tissue, self.field)
+            write_agents_vtp(self.series_dir / name, real, virial)
+            self.series_s += time.perf_counter() - t0
+
+
+def write_step_outputs(scene: dict, stage: Path, items: set, history, measured: Measured,
+                       recorder: StepRecorder) -> dict:
+    """The per-step radii (radii.csv, radii.png), the agents' time series (its last step
+    and SERIES_FILE) and the renders (fe_stress.png, agents_stress.png); returns the
+    summary entries with their wall times (s)."""
+    out = {}
+    ends = scene["loading"]["ends"]
+    if "radii" in items:
+        write_radii_csv(stage / "radii.csv", recorder.radii)
+        write_radii_plot(stage / "radii.png", recorder.radii, f"Surface radii, {scene['name']}, ends {ends}")
+    if recorder.series_dir is not None and measured.virial is not None:
+        t0 = time.perf_counter()
+        write_agents_vtp(stage / recorder.series[-1][2], measured.tissue, measured.virial)
+        write_pvd(stage / SERIES_FILE, [(p, name) for _, p, name in recorder.series])
+        out["agents_series_s"] = recorder.series_s + time.perf_counter() - t0
+    if "renders" in items and measured.virial is not None:
+        fe_circ = np.asarray(history.stress_cylindrical)[:, 0]
+        ab_circ = measured.ab_cylindrical[:, 0]
+        clim = shared_range(fe_circ, ab_circ)
+        cut = scene["geometry"]["sector"] == "full"
+        title = f"{scene['name']}, ends {ends}, {history.pressure_mpa[-1] * 1e3:.2f} kPa"
+        deformed = history.nodes + history.displacement[-1]
+        out["render_s"] = {
+            "fe": render_fe_stress(stage / "fe_stress.png", history.nodes, history.cells, history.displacement[-1],
+                                   fe_circ, clim, f"FE circumferential Cauchy stress, {title}", cut),
+            "agents": render_agent_stress(stage / "agents_stress.png", measured.tissue.positions,
+                                          measured.tissue.radius, ab_circ, clim,
+                                          f"AB circumferential virial stress, {title}", cut, frame_points=deformed)}
+    return out
 
 
 def assemble_summary(scene: dict, fe: FEResult, planes, seeded: Seeded, bonded: Bonded, driven: Driven,

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import io
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -78,3 +79,97 @@ def write_heatmaps(path, grid: BinGrid, fe_mean, ab_mean, title: str) -> None:
             fig.colorbar(im, ax=ax, label="MPa")
     fig.suptitle(title)
     save_figure(fig, path)
+
+
+#: the run's pictures, in the order a report shows them: file name -> caption
+PICTURES = {
+    "fe_stress.png": "FE wall, deformed, coloured by circumferential Cauchy stress (paper Fig. 3)",
+    "agents_stress.png": "agents coloured by circumferential virial stress (paper Fig. 4), same colour range",
+    "heatmaps.png": "binned stresses, FE beside AB (paper Figs. 6/7)",
+    "radii.png": "surface radii and wall thickness against pressure, every load step",
+}
+#: columns of radii.csv and of the report's radii table (per-step rows of `StepRecorder.radii`)
+RADII_COLUMNS = ("step", "pressure_kpa", "fe_inner", "ab_inner", "fe_outer", "ab_outer")
+
+
+def _thickness(row: dict, model: str) -> float:
+    return row[f"{model}_outer"] - row[f"{model}_inner"]
+
+
+def write_radii_csv(path, rows: list[dict]) -> None:
+    """One row per load step: step, pressure (kPa), FE and AB inner and outer radius and
+    wall thickness (mm)."""
+    header = ["step", "pressure_kpa", "fe_inner_mm", "ab_inner_mm", "fe_outer_mm", "ab_outer_mm",
+              "fe_thickness_mm", "ab_thickness_mm"]
+    lines = [",".join(header)]
+    for r in rows:
+        values = [r[c] for c in RADII_COLUMNS[1:]] + [_thickness(r, "fe"), _thickness(r, "ab")]
+        lines.append(",".join([str(r["step"])] + [repr(float(v)) for v in values]))
+    write_text(path, "\n".join(lines) + "\n")
+
+
+def radii_markdown(rows: list[dict]) -> str:
+    """The per-step radii as a Markdown table (mm, pressure in kPa)."""
+    lines = ["| step | pressure (kPa) | FE inner | AB inner | FE outer | AB outer | FE thickness | AB thickness |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['step']} | {r['pressure_kpa']:.3f} | {r['fe_inner']:.4f} | {r['ab_inner']:.4f} | "
+                     f"{r['fe_outer']:.4f} | {r['ab_outer']:.4f} | {_thickness(r, 'fe'):.4f} | "
+                     f"{_thickness(r, 'ab'):.4f} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_radii_plot(path, rows: list[dict], title: str) -> None:
+    """radii.png: inner and outer radius (left) and wall thickness (right) of FE (lines) and
+    AB (markers) against the lumen pressure, one point per load step."""
+    p = np.array([r["pressure_kpa"] for r in rows])
+    fig, (ax_r, ax_t) = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
+    for surface, colour in (("inner", "tab:blue"), ("outer", "tab:red")):
+        ax_r.plot(p, [r[f"fe_{surface}"] for r in rows], "-", color=colour, label=f"FE {surface}")
+        ax_r.plot(p, [r[f"ab_{surface}"] for r in rows], "o", color=colour, mfc="none", label=f"AB {surface}")
+    ax_t.plot(p, [_thickness(r, "fe") for r in rows], "-k", label="FE")
+    ax_t.plot(p, [_thickness(r, "ab") for r in rows], "ok", mfc="none", label="AB")
+    for ax, label in ((ax_r, "radius (mm)"), (ax_t, "wall thickness (mm)")):
+        ax.set_xlabel("lumen pressure (kPa)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.suptitle(title)
+    save_figure(fig, path)
+
+
+def write_pvd(path, entries: list[tuple[float, str]]) -> None:
+    """A ParaView collection file: one (time, file name relative to ``path``) per entry;
+    ParaView shows the time as given (here the lumen pressure in kPa)."""
+    lines = ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
+             "  <Collection>"]
+    lines += [f'    <DataSet timestep="{t:.10g}" group="" part="0" file="{name}"/>' for t, name in entries]
+    lines += ["  </Collection>", "</VTKFile>", ""]
+    write_text(path, "\n".join(lines))
+
+
+def case_markdown(summary: dict, ends: str, folder: Path | None, prefix: str = "") -> list[str]:
+    """One run's part of a report: the stress table beside the paper's, the radii at every
+    load step, sizes and wall times, and links (``prefix`` + name) to the pictures that
+    exist in ``folder`` (None: no pictures)."""
+    s = summary
+    radii = {"fe_inner": s["fe"]["inner_radius_mm"], "fe_outer": s["fe"]["outer_radius_mm"],
+             "ab_inner": s["ab"]["inner_radius_mm"], "ab_outer": s["ab"]["outer_radius_mm"]}
+    lines = [table_markdown(s["stress"], radii, ends)] if "stress" in s else []
+    if s["ab"].get("radii_per_step"):
+        lines += [f"#### Surface radii at every load step (mm), ends {ends}", "",
+                  radii_markdown(s["ab"]["radii_per_step"])]
+    lines += [f"Agents {s['ab']['agents']:,}, bonds {s['ab']['bonds']:,}; FE {s['fe']['cells']} "
+              f"cells, {s['fe']['dofs']} dofs, {s['fe']['newton_iterations']} Newton iterations; "
+              f"wall time FE {s['fe']['wall_s']:.1f} s, AB {s['ab']['wall_s']:.1f} s, "
+              f"total {s['wall_s']:.1f} s.", ""]
+    for name, caption in PICTURES.items():
+        if folder is not None and (Path(folder) / name).exists():
+            lines += [f"![{caption}]({prefix}{name})", "", f"*{caption}* ({prefix}{name})", ""]
+    return lines
+
+
+def run_report_markdown(summary: dict, ends: str, folder: Path) -> str:
+    """report.md of one `multiscale run`: `case_markdown` under a title."""
+    title = f"# Scene '{summary['scene']}', ends {ends}, {summary['fe']['pressure_mpa'] * 1e3:.3f} kPa"
+    return "\n".join([title, "", *case_markdown(summary, ends, folder)])

@@ -23,7 +23,7 @@ from fe_models.settings import LINEAR_SOLVERS
 from .errors import SceneError
 
 OUTPUT_ITEMS = ("summary", "fe_history", "fe_xdmf", "agents_h5", "agents_vtp", "virial",
-                "bins", "table", "heatmaps")
+                "bins", "table", "heatmaps", "radii", "renders", "agents_series", "report")
 
 
 @dataclass(frozen=True)
@@ -186,7 +186,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                              "of the comparison.", *_int_range(1, 10**6)),
     },
     "output": {
-        "items": Key(list(OUTPUT_ITEMS[:3]) + ["agents_vtp", "bins", "table", "heatmaps"], list,
+        "items": Key(list(OUTPUT_ITEMS[:3]) + ["agents_vtp", "bins", "table", "heatmaps", "radii", "renders",
+                                               "agents_series", "report"], list,
                      "-", "What the run computes and writes: " + ", ".join(OUTPUT_ITEMS) + ".",
                      lambda v: all(i in OUTPUT_ITEMS for i in v), "items from the list"),
     },

@@ -6,7 +6,8 @@
 --scale picks the scene: `default` (the embedded default scene, a few minutes here),
 `paper` (the paper's full scale: 1.77M agents of radius 0.015 mm), `coarse` (the test scene),
 or a path to a scene TOML. Each case runs like `multiscale run` into DIR/fixed and DIR/free
-(staged, swapped in when complete); DIR/report.md puts both tables beside the paper's.
+(staged, swapped in when complete); DIR/report.md puts both tables beside the paper's, with
+the radii at every load step and each case's pictures (renders, heatmaps, radii plot).
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from mpi4py import MPI
 from multiscale.atomic import write_json, write_text
 from multiscale.errors import reporting_errors
 from multiscale.pipeline import run_staged
-from multiscale.report import table_markdown
+from multiscale.report import case_markdown
 from multiscale.scene import load_scene
 
 SCALES = {"default": "default", "paper": "paper_{ends}", "coarse": "coarse"}
@@ -32,19 +33,11 @@ def scene_for(scale: str, ends: str, overrides: list[str]):
 
 
 def report_markdown(summaries: dict[str, dict], title: str, out: Path | None = None) -> str:
+    """DIR/report.md: per end condition its table beside the paper's, the radii at every
+    load step and the pictures of DIR/<ends>/ (`multiscale.report.case_markdown`)."""
     lines = [f"# {title}", ""]
     for ends, s in summaries.items():
-        radii = {"fe_inner": s["fe"]["inner_radius_mm"], "fe_outer": s["fe"]["outer_radius_mm"],
-                 "ab_inner": s["ab"]["inner_radius_mm"], "ab_outer": s["ab"]["outer_radius_mm"]}
-        if "stress" in s:
-            lines.append(table_markdown(s["stress"], radii, ends))
-        lines += [f"Agents {s['ab']['agents']:,}, bonds {s['ab']['bonds']:,}; FE {s['fe']['cells']} "
-                  f"cells, {s['fe']['dofs']} dofs, {s['fe']['newton_iterations']} Newton iterations; "
-                  f"wall time FE {s['fe']['wall_s']:.1f} s, AB {s['ab']['wall_s']:.1f} s, "
-                  f"total {s['wall_s']:.1f} s."
-                  + (f" Heatmaps: [{ends}/heatmaps.png]({ends}/heatmaps.png)."
-                     if out is not None and (out / ends / "heatmaps.png").exists() else ""),
-                  ""]
+        lines += case_markdown(s, ends, out / ends if out is not None else None, prefix=f"{ends}/")
     return "\n".join(lines)
 
 
