@@ -32,7 +32,7 @@ if not os.environ.get("DISPLAY"):
 #: picture size (width, height) in pixels
 WINDOW_SIZE = (1600, 900)
 #: at most this many agents are drawn (a random subset beyond that; said in the caption)
-MAX_AGENTS_DRAWN = 150_000
+MAX_AGENTS_DRAWN = 100_000
 #: the colour range covers the FE cells and this central percentile range of the agents
 AGENT_PERCENTILES = (5.0, 95.0)
 COLOUR_MAP = "viridis"
@@ -96,7 +96,9 @@ def _finish(pl: pv.Plotter, path, title: str, caption: str, label: str, clim: tu
     bar.set_label(label, fontsize=14)
     bar.ax.tick_params(labelsize=12)
     fig.text(0.01, 0.965, title, fontsize=17, va="center")
-    fig.text(0.01, 0.025, caption, fontsize=11, va="center")
+    shared = (f"colour range shared by the FE and AB pictures (FE cells and the agents' "
+              f"{AGENT_PERCENTILES[0]:g}-{AGENT_PERCENTILES[1]:g} % range)")
+    fig.text(0.01, 0.03, f"{caption}\n{shared}", fontsize=11, va="center")
     save_figure(fig, path, dpi=DPI)
 
 

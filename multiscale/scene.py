@@ -187,7 +187,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "output": {
         "items": Key(list(OUTPUT_ITEMS[:3]) + ["agents_vtp", "bins", "table", "heatmaps", "radii", "renders",
-                                               "agents_series", "report"], list,
+                                               "report"], list,
                      "-", "What the run computes and writes: " + ", ".join(OUTPUT_ITEMS) + ".",
                      lambda v: all(i in OUTPUT_ITEMS for i in v), "items from the list"),
     },
