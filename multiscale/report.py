@@ -165,7 +165,7 @@ def case_markdown(summary: dict, ends: str, folder: Path | None, prefix: str = "
               f"total {s['wall_s']:.1f} s.", ""]
     for name, caption in PICTURES.items():
         if folder is not None and (Path(folder) / name).exists():
-            lines += [f"![{caption}]({prefix}{name})", "", f"*{caption}* ({prefix}{name})", ""]
+            lines += [f"![{caption}]({prefix}{name})", "", f"*{caption}*", ""]
     return lines
 
 
