@@ -194,8 +194,8 @@ def _follow_history(tissue, field, history: FEHistory, W: _Applier, report: Driv
                     relax_iterations: int, progress: bool, nlist, first: int = 1, on_step=None,
                     checkpoints: _Checkpoints | None = None) -> None:
     """Move the agents through the FE load steps first..S-1 (``ab_models.follow_trajectory``),
-    recording each step in ``report``; after each, ``on_step(step, pressure_kpa, tissue)``
-    and the step's checkpoint."""
+    recording each step in ``report``; after each but the last, ``on_step(step, pressure_kpa,
+    tissue)``; after each, the step's checkpoint."""
     disp = history.displacement
     bar = tqdm(total=disp.shape[0] - 1, initial=first - 1, desc="drive (FE load steps)",
                unit="step") if progress else None
@@ -217,7 +217,7 @@ def _follow_history(tissue, field, history: FEHistory, W: _Applier, report: Driv
                                  "iterations": int(tr_d.get("iterations", 0)),
                                  "max_force_ratio": float(tr_d.get("max_force_ratio", np.nan)),
                                  "max_deviation_mm": dev})
-            if on_step is not None:
+            if on_step is not None and s < disp.shape[0] - 1:
                 on_step(s, float(history.pressure_mpa[s]) * 1e3, tissue)
             if checkpoints is not None:
                 checkpoints.save_step(s, report)
@@ -275,7 +275,9 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str,
     planes (ends must be "fixed"); end agents are then left free. nlist: the tissue's
     ``ab_models.NeighbourList`` to keep using (None: one is built here and used for every
     step). on_step(step, pressure_kpa, tissue): called after each load step's relaxation
-    (step = index into the history's steps). checkpoint_dir: a folder for checkpoints
+    with the history's step index (1..S-1), its lumen pressure (kPa) and the tissue
+    (mirrored, positions in mm; read it, do not change it); for the last step after the
+    final equilibration. checkpoint_dir: a folder for checkpoints
     (after each load step, and every ``checkpoint_every`` iterations of the final
     equilibration); a drive given a folder that holds checkpoints of the same tissue
     resumes from the latest and ends exactly as the uninterrupted drive (times aside);
@@ -319,6 +321,9 @@ def drive_tissue(tissue, field, history: FEHistory, operator, *, ends: str,
                                checkpoint_every=checkpoint_every)
     report.equilibrate_wall_s = time.perf_counter() - t0
     _final_report(report, eq, nlist, tissue, final)
+    if on_step is not None:
+        last = history.n_steps - 1
+        on_step(last, float(history.pressure_mpa[last]) * 1e3, tissue)
     report.wall_s = time.perf_counter() - t_start
     return report
 

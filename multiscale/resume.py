@@ -11,6 +11,7 @@ A run staged by ``pipeline.run_staged`` is restartable. Its staging folder
     checkpoints/       drive-step-KKKK.h5 after each load step of the drive,
                        equilibrate.h5 every coupling.checkpoint_every iterations of the
                        final equilibration (coupling.drive_tissue)
+    step_radii.json    the FE and AB surface radii of every load step driven so far
     ...                the result files as they are written
 
 ``--resume OUT`` takes over the staging folder of OUT whose process is gone (renamed to
@@ -44,7 +45,9 @@ RECORD = outdir.RESUME_RECORD
 FE_RESULT = "fe_result.json"
 CHECKPOINTS = "checkpoints"
 #: what a finished run no longer needs (removed before the swap)
-RESTART_FILES = ("fe_steps", CHECKPOINTS, FE_RESULT)
+#: the per-step radii recorded so far (`multiscale.pipeline.StepRecorder`)
+STEP_RECORD = "step_radii.json"
+RESTART_FILES = ("fe_steps", CHECKPOINTS, FE_RESULT, STEP_RECORD)
 KILL_ENV = "MULTISCALE_KILL_AT"
 #: the named points of ``kill_point``: after an FE load step is saved, after the FE stage,
 #: after a drive checkpoint, after an equilibration checkpoint, before the result files

@@ -23,11 +23,12 @@ from fe_models.settings import LINEAR_SOLVERS
 from .errors import SceneError
 
 OUTPUT_ITEMS = ("summary", "fe_history", "fe_xdmf", "agents_h5", "agents_vtp", "virial",
-                "bins", "table", "heatmaps")
+                "bins", "table", "heatmaps", "radii", "renders", "agents_series", "report")
 #: output items of the FE alone: a scene that asks for nothing else runs no agents
 FE_ITEMS = frozenset({"summary", "fe_history", "fe_xdmf"})
 #: output items that need the virial stress and the (x, r) bins
-ANALYSIS_ITEMS = frozenset({"virial", "bins", "table", "heatmaps", "agents_vtp"})
+ANALYSIS_ITEMS = frozenset({"virial", "bins", "table", "heatmaps", "agents_vtp", "renders", "agents_series",
+                            "report"})
 
 
 @dataclass(frozen=True)
@@ -198,7 +199,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                              "of the comparison.", *_int_range(1, 10**6)),
     },
     "output": {
-        "items": Key(list(OUTPUT_ITEMS[:3]) + ["agents_vtp", "bins", "table", "heatmaps"], list,
+        "items": Key(list(OUTPUT_ITEMS[:3]) + ["agents_vtp", "bins", "table", "heatmaps", "radii", "renders",
+                                               "report"], list,
                      "-", "What the run computes and writes: " + ", ".join(OUTPUT_ITEMS) + ". Only "
                      "FE items (" + ", ".join(sorted(FE_ITEMS)) + "): the FE runs alone, no agents.",
                      lambda v: all(i in OUTPUT_ITEMS for i in v), "items from the list"),

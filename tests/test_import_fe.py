@@ -213,9 +213,9 @@ def test_history_without_stress_gives_radii_only(exact_history, tmp_path):
     back = coupling.read_fe_history(tmp_path / "h.h5")
     assert not back.has_stress and np.isnan(back.stress).all()
     scene = load_scene("coarse", [f"coupling.fe_history='{tmp_path / 'h.h5'}'", "loading.pressure_kpa=6.666"])
-    with pytest.raises(SceneError, match="output.items: bins, table need the FE cell stress"):
+    with pytest.raises(SceneError, match="output.items: bins, heatmaps, renders, report, table need the FE cell stress"):
         check_history_against_scene(scene, back, tmp_path / "h.h5")
-    scene["output"]["items"] = ["summary", "fe_history"]
+    scene["output"]["items"] = ["summary", "fe_history", "radii"]
     check_history_against_scene(scene, back, tmp_path / "h.h5")
 
 
