@@ -29,11 +29,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import nnls
+from scipy.optimize import minimize, nnls
 
 from .dynamics import equilibrate
 from .errors import ABInputError
-from .forcefield import ForceField
+from .forcefield import MONOTONE_GRID, ForceField, bond_law_rows, monotone_violation
 from .forces import tissue_forces, tissue_virial_stress
 from .nlist import NeighbourList
 from .seeding import default_min_distance, seed_poisson_disc
@@ -66,8 +66,18 @@ def plane_strain_cauchy_stress(coefficients, stretch):
     return 2.0 * (lam ** 2 - lam ** -2) * dw
 
 
+def equibiaxial_cauchy_stress(coefficients, stretch):
+    """Incompressible equibiaxial Cauchy stress (MPa) of the reduced polynomial, stretch lambda
+    along x and y, z free: sigma = 2 (lambda^2 - lambda^-4) dW/dI1, I1 = 2 lambda^2 + lambda^-4."""
+    lam = np.asarray(stretch, np.float64)
+    c = np.asarray(coefficients, np.float64).ravel()
+    i1 = 2.0 * lam ** 2 + lam ** -4
+    dw = sum((i + 1) * ci * (i1 - 3.0) ** i for i, ci in enumerate(c))
+    return 2.0 * (lam ** 2 - lam ** -4) * dw
+
+
 TARGETS = {"uniaxial": uniaxial_cauchy_stress, "plane_strain": plane_strain_cauchy_stress,
-           "pure_shear": plane_strain_cauchy_stress}
+           "pure_shear": plane_strain_cauchy_stress, "equibiaxial": equibiaxial_cauchy_stress}
 
 
 def read_material_json(path):
@@ -140,6 +150,8 @@ def _section(block, mode="uniaxial", stretch=1.0):
     pm = block.tissue.positions[block.middle]
     if mode == "pure_shear":
         return block.area0 / stretch
+    if mode == "equibiaxial":
+        return block.area0 * stretch * pm[:, 2].std() / block.sz0
     lateral_z = 1.0 if mode == "plane_strain" else pm[:, 2].std() / block.sz0
     return block.area0 * (pm[:, 1].std() / block.sy0) * lateral_z
 
@@ -209,9 +221,10 @@ def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=
                 # z faces held in their planes: lambda_z = 1
                 z = t.positions[:, 2]
                 t.mobile[(z < z.min() + g) | (z > z.max() - g), 2] = False
-            if mode == "pure_shear":
+            if mode in ("pure_shear", "equibiaxial"):
                 # y faces carried affinely to 1/lambda: the incompressible kinematics the FE
-                # trajectories impose on the wall (lambda_theta = lambda, lambda_r = 1/lambda)
+                # trajectories impose on the wall (lambda_theta = lambda, lambda_r = 1/lambda);
+                # equibiaxial: to lambda, z free
                 y = t.positions[:, 1]
                 yc = float(y.mean())
                 faces = (y < y.min() + g, y > y.max() - g)
@@ -220,6 +233,8 @@ def run_uniaxial(block, field, stretches, tol=1e-3, max_iterations=20000, basis=
             t.positions[:, 0] = xl + (lam / prev) * (t.positions[:, 0] - xl)
             if mode == "pure_shear":
                 t.positions[:, 1] = yc + (prev / lam) * (t.positions[:, 1] - yc)
+            elif mode == "equibiaxial":
+                t.positions[:, 1] = yc + (lam / prev) * (t.positions[:, 1] - yc)
             rep = equilibrate(t, field, tol=tol, max_iterations=max_iterations, nlist=nl)
         prev = lam
         f = tissue_forces(t, field, nlist=nl)
@@ -316,10 +331,13 @@ def calibrate(target_stretch, target_stress, size=(0.5, 0.3, 0.3), radius=0.015,
 
 def volume_ratio(res, mode):
     """Block volume ratio J per stretch: lambda x lateral stretch(es) (plane strain:
-    lambda lambda_y; uniaxial: lambda lambda_y lambda_z; pure shear: 1 by construction)."""
+    lambda lambda_y; uniaxial: lambda lambda_y lambda_z; equibiaxial: lambda^2 lambda_z;
+    pure shear: 1 by construction)."""
     lam = np.asarray(res["stretch"])
     if mode == "pure_shear":
         return np.ones_like(lam)
+    if mode == "equibiaxial":
+        return lam * lam * np.asarray(res["lateral_stretch_z"])
     j = lam * np.asarray(res["lateral_stretch_y"])
     return j * np.asarray(res["lateral_stretch_z"]) if mode == "uniaxial" else j
 
@@ -327,13 +345,177 @@ def volume_ratio(res, mode):
 def _poisson_ratio(res, mode):
     """Small-strain Poisson's ratio at the first stretch above 1: r = -ln(lateral
     stretch)/ln(lambda) (y faces; the y and z mean in uniaxial mode) is nu in uniaxial
-    tension and nu / (1 - nu) in plane strain; NaN in pure shear."""
+    tension and nu / (1 - nu) in plane strain; NaN in pure shear and equibiaxial tension."""
     lam = np.asarray(res["stretch"])
     k = int(np.argmax(lam > 1.0))
-    if mode == "pure_shear" or not lam[k] > 1.0:
+    if mode in ("pure_shear", "equibiaxial") or not lam[k] > 1.0:
         return float("nan")
     lat = res["lateral_stretch_y"][k]
     if mode == "uniaxial":
         lat = math.sqrt(lat * res["lateral_stretch_z"][k])
     r = -math.log(lat) / math.log(lam[k])
     return float(r if mode == "uniaxial" else r / (1.0 + r))
+
+
+# ------------------------------------------------------------------ multi-test calibration
+@dataclass
+class VirtualTest:
+    """One virtual test of a multi-test calibration: ``mode`` (a key of TARGETS), the
+    stretches (first 1.0) and a weight of its rows in the fit."""
+    mode: str
+    stretches: tuple
+    weight: float = 1.0
+
+
+#: the wall's modes: plane strain to 1.2, uniaxial (free lateral faces: the Poisson effect),
+#: equibiaxial, and the small-stretch range 1.0-1.1 where the outer wall sits, finer
+DEFAULT_TESTS = (VirtualTest("plane_strain", (1.0, 1.05, 1.1, 1.15, 1.2)),
+                 VirtualTest("uniaxial", (1.0, 1.05, 1.1, 1.15, 1.2)),
+                 VirtualTest("equibiaxial", (1.0, 1.05, 1.1, 1.15)),
+                 VirtualTest("plane_strain", (1.0, 1.025, 1.05, 1.075, 1.1)))
+
+
+def stretch_weights(stretch, target, stretch_range, outside=0.25, floor=0.25):
+    """Row weights (S,) of a test: 1 / max(|target|, floor x max|target|) (relative errors,
+    as the binned inaccuracy measures them), times ``outside`` for stretches outside the
+    scene's ``stretch_range`` (lo, hi)."""
+    lam = np.asarray(stretch, float)
+    t = np.abs(np.asarray(target, float))
+    w = 1.0 / np.maximum(t, floor * t.max())
+    lo, hi = stretch_range
+    return w * np.where((lam >= lo - 1e-12) & (lam <= hi + 1e-12), 1.0, outside)
+
+
+def solve_bond_law(G, rhs, rule):
+    """c (6,) minimising |G c - rhs| (rows already weighted) with every c_k >= 0 (``rule``
+    "nonnegative": NNLS) or with the bond polynomial >= 0 and non-decreasing on the grid of
+    ``forcefield.MONOTONE_GRID`` ("monotone": SLSQP from the NNLS solution)."""
+    scale = np.abs(G).max(axis=0)
+    scale[scale == 0] = 1.0
+    a = G / scale
+    y0, _ = nnls(a, rhs)
+    if rule == "nonnegative":
+        return y0 / scale
+    p, d = bond_law_rows(MONOTONE_GRID)
+    cons = np.vstack([p[1:], d]) / scale  # p(0) = 0 always
+    norm = np.abs(cons).max(axis=1, keepdims=True)
+    cons = cons / norm
+    res = minimize(lambda y: 0.5 * np.sum((a @ y - rhs) ** 2), y0, jac=lambda y: a.T @ (a @ y - rhs),
+                   constraints=[{"type": "ineq", "fun": lambda y: cons @ y, "jac": lambda y: cons}],
+                   method="SLSQP", options={"maxiter": 500, "ftol": 1e-14})
+    y = res.x if res.success and np.all(cons @ res.x >= -1e-10) else y0
+    c = y / scale
+    if monotone_violation(c) > 0:  # SLSQP's tolerance: pull back towards the feasible NNLS point
+        for f in np.linspace(0.99, 0.0, 100):
+            cf = (f * y + (1 - f) * y0) / scale
+            if monotone_violation(cf) <= 1e-12:
+                return cf
+    return c
+
+
+def _run_tests(block, field, tests, tol):
+    """run_uniaxial with basis for every test on the same seeded block: list of results."""
+    return [run_uniaxial(block, field, np.asarray(t.stretches, float), tol=tol, basis=True, mode=t.mode)
+            for t in tests]
+
+
+def _fit_rows(tests, runs, targets, weights):
+    """Stacked weighted fit rows (G, rhs) and the weighted residual of the runs' stresses."""
+    G = np.vstack([w[:, None] * t.weight * r["G"] for t, r, w in zip(tests, runs, weights)])
+    rhs = np.concatenate([w * t.weight * (y - r["H"]) for t, r, y, w in zip(tests, runs, targets, weights)])
+    res = np.concatenate([w * t.weight * (np.asarray(r["stress_mpa"]) - y)
+                          for t, r, y, w in zip(tests, runs, targets, weights)])
+    return G, rhs, res
+
+
+def _lateral_error(tests, runs):
+    """RMS relative error of the uniaxial tests' lateral strain against the incompressible
+    lambda^-1/2 (the Poisson effect; 0 without a uniaxial test)."""
+    err = []
+    for t, r in zip(tests, runs):
+        if t.mode == "uniaxial":
+            lam = np.asarray(r["stretch"])[1:]
+            lat = np.sqrt(np.asarray(r["lateral_stretch_y"]) * np.asarray(r["lateral_stretch_z"]))[1:]
+            err.append((np.log(lat) + 0.5 * np.log(lam)) / (0.5 * np.log(lam)))
+    return float(np.sqrt(np.mean(np.concatenate(err) ** 2))) if err else 0.0
+
+
+def _fit_at_modulus(block, material, tests, rule, field_args, volume_modulus, stretch_range, max_fits, tol,
+                    log):
+    """Iterated fit of c at a fixed volume modulus: (score, c, runs, history)."""
+    targets = [TARGETS[t.mode](material, t.stretches) for t in tests]
+    weights = [stretch_weights(t.stretches, y, stretch_range) for t, y in zip(tests, targets)]
+    c = np.asarray(field_args.pop("initial"), float)
+    best, history = None, []
+    for it in range(max_fits):
+        field = ForceField(c, volume_modulus=volume_modulus, coefficient_rule=rule, **field_args)
+        runs = _run_tests(block, field, tests, tol)
+        G, rhs, res = _fit_rows(tests, runs, targets, weights)
+        rms = float(np.sqrt(np.mean(res ** 2)))
+        history.append({"coefficients_mpa": c.tolist(), "weighted_rms": rms})
+        if log:
+            log(f"K {volume_modulus:g}, fit {it}: c = {np.array2string(c, precision=4)}  weighted RMS {rms:.4f}")
+        if best is None or rms < best[0]:
+            best = (rms, c.copy(), runs)
+        if it > 0 and rms > 0.98 * history[-2]["weighted_rms"]:
+            break
+        c = solve_bond_law(G, rhs, rule)
+    field_args["initial"] = best[1]
+    return best[0], best[1], best[2], history
+
+
+def calibrate_tests(material, tests=DEFAULT_TESTS, rule="nonnegative", volume_moduli=(1.0,),
+                    stretch_range=(1.0, 1.2), lateral_weight=0.25, size=(0.8, 0.5, 0.5), radius=0.015,
+                    min_distance=None, cutoff=1.5, seed=0, B=0.2, rest_length="initial",
+                    bond_compression="odd", initial=(0.15, 0, 0, 0, 0, 0), max_fits=6, tol=1e-3, log=None):
+    """Fit c_1..c_6 (MPa, under ``rule``: "nonnegative" or "monotone", see ForceField) to the
+    incompressible responses of the reduced polynomial with C_i0 ``material`` (MPa) in several
+    virtual tests of one seeded block at once (rows weighted by ``stretch_weights``), for each
+    volume modulus K of ``volume_moduli`` (MPa); K is then chosen by the weighted stress RMS
+    plus ``lateral_weight`` x the RMS relative error of the uniaxial lateral strain against
+    the incompressible lambda^-1/2. Returns a record (coefficients, K, per-test curves)."""
+    t0 = time.perf_counter()
+    material = np.asarray(material, float).ravel()
+    block = make_block(size, radius, min_distance, cutoff, seed, rest_length=rest_length)
+    agent_volume = float(np.prod(size)) / block.tissue.n_agents
+    field_args = {"B": B, "rest_length": rest_length, "bond_compression": bond_compression,
+                  "agent_volume": agent_volume, "initial": initial}
+    candidates = []
+    for k in volume_moduli:
+        rms, c, runs, history = _fit_at_modulus(block, material, tests, rule, field_args, float(k),
+                                                stretch_range, max_fits, tol, log)
+        lateral = _lateral_error(tests, runs)
+        candidates.append({"volume_modulus_mpa": float(k), "weighted_rms": rms, "lateral_error": lateral,
+                           "score": rms + lateral_weight * lateral, "coefficients_mpa": c.tolist(),
+                           "history": history, "runs": runs})
+    best = min(candidates, key=lambda d: d["score"])
+    return _multi_record(best, candidates, tests, material, rule, stretch_range, block, size, radius,
+                         min_distance, cutoff, seed, B, rest_length, bond_compression, agent_volume,
+                         time.perf_counter() - t0)
+
+
+def _multi_record(best, candidates, tests, material, rule, stretch_range, block, size, radius, min_distance,
+                  cutoff, seed, B, rest_length, bond_compression, agent_volume, wall_s):
+    """The JSON record of calibrate_tests (readable by multiscale.bond_parameters)."""
+    curves = []
+    for t, r in zip(tests, best["runs"]):
+        target = TARGETS[t.mode](material, t.stretches)
+        stress = np.asarray(r["stress_mpa"])
+        rel = np.abs(stress - target)[1:] / np.abs(target)[1:]
+        curves.append({"mode": t.mode, "weight": t.weight, "stretch": list(map(float, t.stretches)),
+                       "target_stress_mpa": target.tolist(), "block_stress_mpa": stress.tolist(),
+                       "virial_volume_xx_mpa": r["virial_volume_xx_mpa"],
+                       "lateral_stretch_y": r["lateral_stretch_y"], "lateral_stretch_z": r["lateral_stretch_z"],
+                       "volume_ratio": volume_ratio(r, t.mode).tolist(), "poisson_ratio": _poisson_ratio(r, t.mode),
+                       "max_relative_error_pct": float(100 * rel.max()),
+                       "mean_relative_error_pct": float(100 * rel.mean()), "converged": r["converged"]})
+    return {"coefficients_mpa": best["coefficients_mpa"], "coefficient_rule": rule,
+            "volume_modulus_mpa": best["volume_modulus_mpa"], "B_mpa": B, "rest_length": rest_length,
+            "bond_compression": bond_compression, "mode": "multi", "agent_volume_mm3": agent_volume,
+            "target_C_i0_mpa": material.tolist(), "stretch_range": list(map(float, stretch_range)),
+            "tests": curves, "lateral_error": best["lateral_error"], "weighted_rms": best["weighted_rms"],
+            "candidates": [{k: v for k, v in c.items() if k != "runs"} for c in candidates],
+            "block": {"size_mm": list(map(float, size)), "radius_mm": radius, "agents": block.tissue.n_agents,
+                      "bonds": block.tissue.n_bonds, "cutoff": cutoff, "seed": seed,
+                      "min_distance_mm": default_min_distance(radius) if not min_distance else min_distance},
+            "wall_s": wall_s}

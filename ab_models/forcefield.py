@@ -8,11 +8,34 @@ from .errors import ABInputError
 
 REST_MODES = ("contact", "initial")
 COMPRESSION_MODES = ("none", "odd")
+COEFFICIENT_RULES = ("nonnegative", "monotone")
+#: bond strains (d - rest)/rest up to which the "monotone" rule checks the bond law
+MONOTONE_MAX_STRAIN = 0.5
+MONOTONE_GRID = np.linspace(0.0, MONOTONE_MAX_STRAIN, 101)
 
 
-def validate_coefficients(coefficients, name="coefficients"):
+def bond_law_rows(strain):
+    """(P, D): rows (S,6) with the bond polynomial p(x) = sum_k c_k x^k = P @ c and its slope
+    p'(x) = D @ c at the strains x (S,); the bond force is (R_i + R_j)^2 p(x) for x > 0."""
+    x = np.asarray(strain, np.float64)[:, None]
+    k = np.arange(1, 7)[None, :]
+    return x ** k, k * x ** (k - 1)
+
+
+def monotone_violation(coefficients):
+    """The largest violation (MPa, >= 0) of the "monotone" rule over MONOTONE_GRID: the bond
+    polynomial must be >= 0 and non-decreasing for strains 0..MONOTONE_MAX_STRAIN, so that the
+    bond energy keeps its minimum at zero strain (coefficients (6,) or (L,6))."""
+    p, d = bond_law_rows(MONOTONE_GRID)
+    c = np.atleast_2d(coefficients).T
+    return float(max(0.0, -(p @ c).min(), -(d @ c).min()))
+
+
+def validate_coefficients(coefficients, name="coefficients", rule="nonnegative"):
     """Bond coefficients c_1..c_6 (MPa) as a float64 array (6,) or (L,6) (or (K,6));
-    raises ABInputError unless finite and >= 0."""
+    raises ABInputError unless finite and, by ``rule``, every c_k >= 0 ("nonnegative", the
+    paper's) or the bond force positive and non-decreasing in strain ("monotone",
+    ``monotone_violation`` within 1e-9 MPa of zero: some c_k may be negative)."""
     c = np.asarray(coefficients, dtype=np.float64)
     if c.ndim == 1:
         if c.shape[0] > 6 or c.shape[0] == 0:
@@ -22,6 +45,14 @@ def validate_coefficients(coefficients, name="coefficients"):
         raise ABInputError(f"{name}: expected shape (6,) or (L,6), got {c.shape}")
     if not np.all(np.isfinite(c)):
         raise ABInputError(f"{name}: bond coefficients must be finite")
+    if rule not in COEFFICIENT_RULES:
+        raise ABInputError(f"{name}: coefficient rule must be one of {COEFFICIENT_RULES}, got {rule!r}")
+    if rule == "monotone":
+        bad = monotone_violation(c)
+        if bad > 1e-9:
+            raise ABInputError(f"{name}: the bond force must be positive and non-decreasing for strains "
+                               f"0..{MONOTONE_MAX_STRAIN} (rule 'monotone'), violated by {bad:.3g} MPa")
+        return c
     if np.any(c < 0):
         raise ABInputError(f"{name}: bond coefficients c_k must be >= 0 (paper §2.2), got min {c.min():g}; "
                            "make every c_k non-negative")
@@ -48,6 +79,9 @@ class ForceField:
       0 (default) leaves the paper's pair model unchanged.
     * ``agent_volume``: V in mm^3, the tissue volume per agent that sets the term's energy
       (K V / 2)(3 e_i)^2; required when volume_modulus > 0.
+    * ``coefficient_rule``: "nonnegative" (default, paper: every c_k >= 0) or "monotone"
+      (the bond force positive and non-decreasing for strains 0..MONOTONE_MAX_STRAIN; some
+      c_k may be negative, so the polynomial can follow a concave target).
     """
     coefficients: np.ndarray
     B: float = 0.2
@@ -55,10 +89,11 @@ class ForceField:
     bond_compression: str = "none"
     volume_modulus: float = 0.0
     agent_volume: float | None = None
+    coefficient_rule: str = "nonnegative"
     _table_cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self):
-        self.coefficients = validate_coefficients(self.coefficients)
+        self.coefficients = validate_coefficients(self.coefficients, rule=self.coefficient_rule)
         if self.coefficients.ndim == 1:
             self.coefficients = self.coefficients[None, :]
         if not (np.isfinite(self.B) and self.B > 0):

@@ -1,17 +1,43 @@
 """The agents' bond law of a scene: c_1..c_6 and the volume modulus, from a calibration file
 (``agents.calibration``) or from the scene's own ``agents.coefficients_mpa`` and
 ``agents.volume_modulus_mpa``, with the checks that the calibration fits the scene's bond
-mode."""
+mode.
+
+``agents.calibration = "auto"`` (or ``"auto_monotone"``) uses a calibration made for the
+scene's own agents: ``ab_models.calibration.calibrate_tests`` on a block seeded as the vessel
+is (same radius and Poisson-disc distance, relaxed the same way), with c_k >= 0 ("auto") or the
+weaker monotone rule ("auto_monotone"). It is cached in ``calibration_cache_dir()`` under a
+hash of everything that changes it (``auto_calibration_key``), with that key as provenance, so
+that changing agents.radius_mm picks, or makes once, a matching calibration."""
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import os
+import time
 from pathlib import Path
 
 import ab_models
 import numpy as np
+from ab_models.calibration import calibrate_tests, read_material_json
+from fe_models.material import resolve_calibration
 
+from .atomic import write_json
 from .errors import SceneError
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+#: calibration values that ask for a per-scene calibration, and their coefficient rule
+AUTO_CALIBRATIONS = {"auto": "nonnegative", "auto_monotone": "monotone"}
+#: the sources whose change invalidates a cached calibration
+CALIBRATION_SOURCES = ("ab_models/calibration.py", "ab_models/forcefield.py", "ab_models/kernels.py",
+                       "ab_models/volumetric.py", "ab_models/preparation.py", "ab_models/seeding.py")
+#: the block of a per-scene calibration in agent radii (~3,000 agents at any radius; a block
+#: of 27 x 17 x 17 radii, ~930 agents, had an effective Poisson's ratio 0.35 against 0.44-0.45
+#: at 40 x 25 x 25 and 53 x 33 x 33 radii in plane strain)
+AUTO_BLOCK_RADII = (40.0, 25.0, 25.0)
+#: volume moduli K (MPa) the per-scene calibration chooses from
+AUTO_VOLUME_MODULI = (1.0,)
 
 
 def bond_calibration_path(name_or_path: str) -> Path:
@@ -35,13 +61,17 @@ def bond_parameters(scene: dict) -> tuple[np.ndarray, float]:
     a = scene["agents"]
     if not a["calibration"]:
         return np.asarray(a["coefficients_mpa"], dtype=float), float(a["volume_modulus_mpa"])
-    path = bond_calibration_path(a["calibration"])
+    path = scene_calibration_path(scene)
     try:
         data = json.loads(path.read_text())
         coeffs = np.asarray(data["coefficients_mpa"], dtype=float)
     except (OSError, ValueError, KeyError) as exc:
         raise SceneError(f"agents.calibration {path}: cannot read coefficients_mpa ({exc})") from None
-    if coeffs.shape != (6,) or not np.all(np.isfinite(coeffs)) or np.any(coeffs < 0):
+    rule = data.get("coefficient_rule", "nonnegative")
+    if rule == "monotone" and coeffs.shape == (6,) and np.all(np.isfinite(coeffs)):
+        if ab_models.forcefield.monotone_violation(coeffs) > 1e-9:
+            raise SceneError(f"agents.calibration {path}: coefficients_mpa violate the monotone rule")
+    elif coeffs.shape != (6,) or not np.all(np.isfinite(coeffs)) or np.any(coeffs < 0):
         raise SceneError(f"agents.calibration {path}: coefficients_mpa must be six finite numbers >= 0")
     made_for_compression = data.get("bond_compression", "none")
     if made_for_compression != a["bond_compression"]:
@@ -61,3 +91,80 @@ def bond_parameters(scene: dict) -> tuple[np.ndarray, float]:
                          f"a calibration carries its own volume modulus ({kv} MPa, fitted with its c_k); "
                          "set volume_modulus_mpa only with coefficients_mpa (calibration = \"\")")
     return coeffs, float(kv)
+
+
+def bond_coefficient_rule(scene: dict) -> str:
+    """The ForceField coefficient rule of the scene's bond law: the calibration file's
+    ``coefficient_rule`` ("nonnegative" when absent or without a calibration file)."""
+    if not scene["agents"]["calibration"]:
+        return "nonnegative"
+    try:
+        return json.loads(scene_calibration_path(scene).read_text()).get("coefficient_rule", "nonnegative")
+    except (OSError, ValueError) as exc:
+        raise SceneError(f"agents.calibration: cannot read {exc}") from None
+
+
+def scene_calibration_path(scene: dict) -> Path:
+    """The calibration file of the scene: agents.calibration's file, or for "auto" /
+    "auto_monotone" the cached per-scene calibration (made now if not cached)."""
+    name = scene["agents"]["calibration"]
+    if name in AUTO_CALIBRATIONS:
+        return auto_calibration(scene)
+    return bond_calibration_path(name)
+
+
+def calibration_cache_dir() -> Path:
+    """Folder of the cached per-scene calibrations: $MULTISCALE_CALIBRATION_CACHE, else
+    .cache/ab_calibration in the repository."""
+    env = os.environ.get("MULTISCALE_CALIBRATION_CACHE")
+    return Path(env) if env else REPOSITORY / ".cache" / "ab_calibration"
+
+
+def _material_coefficients(scene: dict) -> list:
+    """The target C_i0 (MPa) of the media: material.coefficients_mpa, else its calibration."""
+    m = scene["material"]
+    if m["coefficients_mpa"]:
+        return [float(c) for c in m["coefficients_mpa"]]
+    return read_material_json(resolve_calibration(m["calibration"])).tolist()
+
+
+def auto_calibration_key(scene: dict) -> dict:
+    """Everything a per-scene calibration depends on: the agents' radius, Poisson-disc distance
+    and seeding, bond cutoff, rest length, compression, Hertz B, seed, the target C_i0, the
+    coefficient rule and a hash of the calibration code (CALIBRATION_SOURCES)."""
+    a = scene["agents"]
+    code = hashlib.sha256()
+    for src in CALIBRATION_SOURCES:
+        code.update((REPOSITORY / src).read_bytes())
+    distance = a["min_distance_mm"] or ab_models.default_min_distance(a["radius_mm"], seeding=a["seeding"])
+    return {"radius_mm": a["radius_mm"], "min_distance_mm": distance, "seeding": a["seeding"],
+            "bond_cutoff": a["bond_cutoff"], "rest_length": a["rest_length"],
+            "bond_compression": a["bond_compression"], "repulsion_b_mpa": a["repulsion_b_mpa"],
+            "seed": a["seed"], "material_C_i0_mpa": _material_coefficients(scene),
+            "coefficient_rule": AUTO_CALIBRATIONS[a["calibration"]],
+            "block_mm": [b * a["radius_mm"] for b in AUTO_BLOCK_RADII],
+            "volume_moduli_mpa": list(AUTO_VOLUME_MODULI), "code_sha256": code.hexdigest()}
+
+
+def auto_calibration(scene: dict, log=None) -> Path:
+    """Path of the scene's cached per-scene calibration, made (``calibrate_tests``, ~15-25 s
+    at r = 0.03 mm) and written with its key as provenance when not cached yet."""
+    key = auto_calibration_key(scene)
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    path = calibration_cache_dir() / f"{digest}.json"
+    if path.is_file():
+        return path
+    t0 = time.perf_counter()
+    record = calibrate_tests(key["material_C_i0_mpa"], rule=key["coefficient_rule"],
+                             volume_moduli=AUTO_VOLUME_MODULI, size=key["block_mm"], radius=key["radius_mm"],
+                             min_distance=key["min_distance_mm"], cutoff=key["bond_cutoff"], seed=key["seed"],
+                             B=key["repulsion_b_mpa"], rest_length=key["rest_length"],
+                             bond_compression=key["bond_compression"], log=log)
+    record["provenance"] = {"key": key, "made_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                            "wall_s": time.perf_counter() - t0}
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(path, record)
+    except OSError as exc:
+        raise SceneError(f"agents.calibration auto: cannot write the cache {path}: {exc}") from None
+    return path

@@ -28,7 +28,7 @@ from mpi4py import MPI
 from . import __version__, outdir
 from .atomic import atomic_path, write_json, write_text
 from .binning import COMPONENTS, BinGrid, compare_bins
-from .bond_parameters import bond_parameters
+from .bond_parameters import bond_coefficient_rule, bond_parameters
 from .fe_settings import fe_settings
 from .geometry import WallGeometry, geometry_from_scene
 from .report import table_markdown, write_bins_csv, write_heatmaps
@@ -276,7 +276,7 @@ def bond(scene: dict, geometry: WallGeometry, planes, seeded: Seeded, progress: 
     agent_volume = geometry.wall_volume() / float(symmetry.agent_share(tissue).sum())
     field = ab_models.ForceField(coefficients, B=a["repulsion_b_mpa"], rest_length=a["rest_length"],
                                  bond_compression=a["bond_compression"], volume_modulus=volume_modulus,
-                                 agent_volume=agent_volume)
+                                 agent_volume=agent_volume, coefficient_rule=bond_coefficient_rule(scene))
     settle = None
     if a["equilibrate_seeded"] and a["rest_length"] == "contact":
         n_real = tissue.n_real

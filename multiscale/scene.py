@@ -150,7 +150,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                            "empty uses coefficients_mpa and volume_modulus_mpa. Shipped: "
                            "media_paper_bonds (with the volumetric term, K = 1 MPa), "
                            "media_paper_bonds_pair (pair forces only), media_paper_bonds_tension "
-                           "(bond_compression 'none')."),
+                           "(bond_compression 'none'). 'auto' / 'auto_monotone': a multi-test "
+                           "calibration made for this scene's agents (c_k >= 0 / bond force "
+                           "monotone), cached by its parameters (docs/ab_models.md)."),
         "repulsion_b_mpa": Key(0.2, float, "MPa", "Elastic constant B of the Hertz repulsion.",
                                _positive, "> 0"),
         "seed": Key(0, int, "-", "Random seed of the seeding.", _nonneg, ">= 0"),
