@@ -135,3 +135,22 @@ def test_monotone_calibration_file_is_read_and_checked(tmp_path, monkeypatch):
     path.write_text(json.dumps(dict(record, coefficient_rule="nonnegative")))
     with pytest.raises(SceneError, match=">= 0"):
         bp.bond_parameters(scene)
+
+
+def test_bias_and_noise_split_the_per_bin_error():
+    from multiscale.experiments.error_attribution import bias_noise, radial_profile
+    fe = np.ones((4, 3, 3))
+    fe[..., 1] = -2.0
+    mask = np.ones((4, 3), bool)
+    ab0, ab1 = 0.9 * fe, 0.9 * fe
+    ab0[..., 0] += 0.05
+    ab1[..., 0] -= 0.05
+    out = bias_noise([(fe, ab0, mask), (fe, ab1, mask)])
+    assert out["circumferential"]["bias_pct"] == pytest.approx(-10.0)
+    assert out["circumferential"]["noise_pct"] == pytest.approx(5.0)
+    # (AB - FE) / |FE|: + for a compressive component that the AB carries less of
+    assert out["radial"]["bias_pct"] == pytest.approx(10.0) and out["radial"]["noise_pct"] == pytest.approx(0.0)
+    ab = fe.copy()
+    ab[:, 0, 0] = 1.2  # lumen row 20 % high, the rest exact
+    prof = radial_profile(fe, ab, mask)
+    assert prof[0][0] == pytest.approx(20.0) and prof[1][0] == prof[2][0] == 0.0

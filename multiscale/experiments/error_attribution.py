@@ -14,7 +14,8 @@ drives and relaxes the agents on that FE history as `multiscale run` does
   the network's stress for the FE's own kinematics, so relaxed - affine is what the
   non-affine relaxation changes; ``nonaffine_rms_r``: RMS distance of the relaxed agents from
   those positions, in agent radii;
-* per radial bin row (lumen row first): the mean signed relative error (AB - FE) / |FE|.
+* per radial row of bins PROFILE_BIN_FRACTION x analysis.bin_mm high (lumen row first): the mean
+  signed relative error (AB - FE) / |FE| over the row's bins.
 
 Per radius and calibration over the seeds: ``bias_pct`` (mean over bins of the seed-mean
 signed relative error), ``abs_bias_pct`` (mean over bins of its magnitude) and ``noise_pct``
@@ -24,6 +25,7 @@ results/STEM.json and results/STEM.md.
 from __future__ import annotations
 
 import argparse
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -42,11 +44,14 @@ from multiscale.geometry import geometry_from_scene
 from multiscale.scene import load_scene
 
 RESULTS = Path(__file__).resolve().parents[2] / "results"
+#: the radial profile's bins, a fraction of analysis.bin_mm (finer rows through the wall)
+PROFILE_BIN_FRACTION = 0.5
 
 
 def binned(scene, geometry, history, tissue, field, nlist, positions):
-    """(FE bin means (X,R,3), AB bin means, mask of shared bins, compare_bins dict) of the
-    virial stress of the real agents with the (mirrored) tissue at ``positions``."""
+    """(FE bin means (X,R,3), AB bin means, mask of shared bins, compare_bins dict, radial
+    profile on the finer bins) of the virial stress of the real agents with the (mirrored)
+    tissue at ``positions``."""
     saved = tissue.positions.copy()
     tissue.positions[...] = positions
     tissue.invalidate()
@@ -57,15 +62,18 @@ def binned(scene, geometry, history, tissue, field, nlist, positions):
     ab_cyl = cylindrical_components(real, virial)
     nodes = history.nodes + history.displacement[-1]
     r_nodes = np.hypot(nodes[:, 1], nodes[:, 2])
-    grid = BinGrid.covering((nodes[:, 0].min(), nodes[:, 0].max()), (r_nodes.min(), r_nodes.max()),
-                            scene["analysis"]["bin_mm"])
-    fe_mean, fe_count = grid.average(np.asarray(history.centre_deformed), np.asarray(history.stress_cylindrical))
-    ab_mean, ab_count = grid.average(real, ab_cyl, weights=share[:tissue.n_real])
     n = scene["analysis"]["min_bin_count"]
-    stress = compare_bins(fe_mean, ab_mean, fe_count, ab_count, n)
+    out = []
+    for size in (scene["analysis"]["bin_mm"], PROFILE_BIN_FRACTION * scene["analysis"]["bin_mm"]):
+        grid = BinGrid.covering((nodes[:, 0].min(), nodes[:, 0].max()), (r_nodes.min(), r_nodes.max()), size)
+        fe_mean, fe_count = grid.average(np.asarray(history.centre_deformed), np.asarray(history.stress_cylindrical))
+        ab_mean, ab_count = grid.average(real, ab_cyl, weights=share[:tissue.n_real])
+        out.append((fe_mean, ab_mean, (fe_count >= n) & (ab_count >= n)))
+        if len(out) == 1:
+            stress = compare_bins(fe_mean, ab_mean, fe_count, ab_count, n)
     tissue.positions[...] = saved
     tissue.invalidate()
-    return fe_mean, ab_mean, (fe_count >= n) & (ab_count >= n), stress
+    return out[0][0], out[0][1], out[0][2], stress, radial_profile(*out[1])
 
 
 def radial_profile(fe_mean, ab_mean, mask):
@@ -91,21 +99,21 @@ def run_case(scene, history, progress=False):
     driven = pipeline.drive(scene, geometry, history, bonded, operator, progress)
     t = driven.tissue
     ab_s = time.perf_counter() - t0
-    fe_mean, ab_mean, mask, stress = binned(scene, geometry, history, t, driven.field, driven.nlist, t.positions)
+    fe_mean, ab_mean, mask, stress, profile = binned(scene, geometry, history, t, driven.field, driven.nlist,
+                                                     t.positions)
     affine = t.positions.copy()
     n = t.n_real
     affine[:n] = t.reference[:n] + operator.apply(history.displacement[-1])
     if t.images is not None and len(affine) > n:
         im = t.images
         affine[n:] = im.sign * affine[im.src] + im.offset
-    _, ab_aff, mask_aff, stress_aff = binned(scene, geometry, history, t, driven.field, driven.nlist, affine)
+    _, _, _, stress_aff, profile_aff = binned(scene, geometry, history, t, driven.field, driven.nlist, affine)
     dev = np.linalg.norm(t.positions[:n] - affine[:n], axis=1) / scene["agents"]["radius_mm"]
     real = symmetry.real_agents(t)
     radii = pipeline.surface_radii(scene, geometry, history, real, operator)
     record = {"agents": int(n), "ab_wall_s": ab_s, "stress": stress, "affine_stress": stress_aff,
               "nonaffine_rms_r": float(np.sqrt(np.mean(dev ** 2))), "nonaffine_mean_r": float(dev.mean()),
-              "radial_profile_pct": radial_profile(fe_mean, ab_mean, mask),
-              "affine_radial_profile_pct": radial_profile(fe_mean, ab_aff, mask_aff),
+              "radial_profile_pct": profile, "affine_radial_profile_pct": profile_aff,
               "outer_radius_err_mm": radii["ab_outer"] - radii["fe_outer"],
               "coefficients_mpa": np.asarray(bonded.coefficients).ravel().tolist(),
               "volume_modulus_mpa": bonded.volume_modulus}
@@ -143,15 +151,16 @@ def markdown(data):
         cells += [f"{a[k]['average_inaccuracy_pct']:.1f}" for k in COMPONENTS]
         lines.append(f"| {c['radius_mm']} | {c['seed']} | {c['calibration']} | {c['agents']:,} | " + " | ".join(cells)
                      + f" | {c['nonaffine_rms_r']:.3f} | {c['outer_radius_err_mm']:+.4f} | {c['ab_wall_s']:.0f} |")
-    lines += ["", "Bias (mean over bins of the seed-mean signed relative error), its magnitude, and noise (mean "
-              "over bins of the standard deviation over seeds of AB / |FE|), %:", "",
+    lines += ["", "Bias (mean over bins of the seed-mean signed relative error (AB - FE) / |FE|: "
+              "negative = AB lower; for the compressive radial stress positive = AB carries less), its magnitude, and "
+              "noise (mean over bins of the standard deviation over seeds of AB / |FE|), %:", "",
               "| radius mm | calibration | seeds | " + " | ".join(f"{k} bias / abs bias / noise" for k in COMPONENTS)
               + " |", "|" + "---|" * 6]
     for s in data["settings"]:
         cells = [f"{s[k]['bias_pct']:+.1f} / {s[k]['abs_bias_pct']:.1f} / {s[k]['noise_pct']:.1f}" for k in COMPONENTS]
         lines.append(f"| {s['radius_mm']} | {s['calibration']} | {s['seeds']} | " + " | ".join(cells) + " |")
-    lines += ["", "Signed relative error (AB - FE) / |FE| per radial bin row (lumen row first), %, seed 0 "
-              "(relaxed; affine in brackets):", ""]
+    lines += ["", f"Signed relative error (AB - FE) / |FE| per radial row of bins {data['profile_bin_mm']} mm "
+              "high (lumen row first), %, first seed (relaxed; affine in brackets):", ""]
     for c in data["cases"]:
         if c["seed"] != data["seeds"][0]:
             continue
@@ -173,6 +182,8 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], help="further scene overrides SECTION.KEY=VALUE")
     ap.add_argument("--stem", default="error_attribution")
     ap.add_argument("--results", default=str(RESULTS), help="folder of STEM.json and STEM.md")
+    ap.add_argument("--fe-history", default="", help="FE history file: read if it exists, else written "
+                    "there by this run's FE (the same scene and ends)")
     args = ap.parse_args(argv)
     radii = [float(r) for r in args.radii.split(",")]
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -180,10 +191,16 @@ def main(argv=None) -> int:
     base = [f"loading.ends={args.ends}"] + args.set
     data = {"scene": args.scene, "ends": args.ends, "seeds": seeds, "overrides": base, "cases": [], "settings": [],
             "command": "python -m multiscale.experiments.error_attribution " + " ".join(argv or [])}
+    data["profile_bin_mm"] = PROFILE_BIN_FRACTION * load_scene(args.scene, base)["analysis"]["bin_mm"]
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        fe = pipeline.run_fe(load_scene(args.scene, base), Path(tmp), MPI.COMM_WORLD, progress=False)
-        history = coupling.read_fe_history(fe.history_path)
+        history_path = Path(args.fe_history) if args.fe_history else None
+        if history_path is None or not history_path.is_file():
+            fe = pipeline.run_fe(load_scene(args.scene, base), Path(tmp), MPI.COMM_WORLD, progress=False)
+            if history_path is not None:
+                shutil.copyfile(fe.history_path, history_path)
+            history_path = fe.history_path
+        history = coupling.read_fe_history(history_path)
         data["fe_wall_s"] = time.perf_counter() - t0
         for r in radii:
             for cal in calibrations:
