@@ -154,3 +154,13 @@ def test_bias_and_noise_split_the_per_bin_error():
     ab[:, 0, 0] = 1.2  # lumen row 20 % high, the rest exact
     prof = radial_profile(fe, ab, mask)
     assert prof[0][0] == pytest.approx(20.0) and prof[1][0] == prof[2][0] == 0.0
+
+
+@pytest.mark.parametrize("name", ["media_paper_bonds_multi", "media_paper_bonds_multi_k3"])
+def test_shipped_multi_test_calibrations_carry_their_provenance(name, tmp_path, monkeypatch):
+    scene = _scene(tmp_path, monkeypatch, calibration=name)
+    c, k = bp.bond_parameters(scene)
+    data = json.loads(bp.bond_calibration_path(name).read_text())
+    assert data["mode"] == "multi" and c[0] > 0 and k == data["volume_modulus_mpa"] > 0
+    assert {t["mode"] for t in data["tests"]} == {"plane_strain", "uniaxial", "equibiaxial"}
+    assert data["provenance"]["key"]["radius_mm"] > 0
