@@ -156,7 +156,7 @@ def test_bias_and_noise_split_the_per_bin_error():
     assert prof[0][0] == pytest.approx(20.0) and prof[1][0] == prof[2][0] == 0.0
 
 
-@pytest.mark.parametrize("name", ["media_paper_bonds_multi", "media_paper_bonds_multi_k3"])
+@pytest.mark.parametrize("name", ["media_paper_bonds_multi", "media_paper_bonds_multi_k3", "media_paper_bonds_multi_k10"])
 def test_shipped_multi_test_calibrations_carry_their_provenance(name, tmp_path, monkeypatch):
     scene = _scene(tmp_path, monkeypatch, calibration=name)
     c, k = bp.bond_parameters(scene)
