@@ -15,6 +15,7 @@ results/STEM.json and results/STEM.md.
 from __future__ import annotations
 
 import argparse
+import sys
 import json
 from pathlib import Path
 
@@ -87,7 +88,7 @@ def main(argv=None) -> int:
     ap.add_argument("--results", default=str(RESULTS))
     args = ap.parse_args(argv)
     data = {"scene": args.scene, "calibrations": [], "rows": [],
-            "command": "python -m multiscale.experiments.bond_calibration " + " ".join(argv or [])}
+            "command": "python -m multiscale.experiments.bond_calibration " + " ".join(sys.argv[1:] if argv is None else argv)}
     for r in [float(x) for x in args.radii.split(",")]:
         for name in args.calibrations.split(","):
             scene = load_scene(args.scene, [f"agents.radius_mm={r}", f"agents.calibration={name}"])

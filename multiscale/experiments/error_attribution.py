@@ -25,6 +25,7 @@ results/STEM.json and results/STEM.md.
 from __future__ import annotations
 
 import argparse
+import sys
 import shutil
 import tempfile
 import time
@@ -190,7 +191,7 @@ def main(argv=None) -> int:
     calibrations = args.calibrations.split(",")
     base = [f"loading.ends={args.ends}"] + args.set
     data = {"scene": args.scene, "ends": args.ends, "seeds": seeds, "overrides": base, "cases": [], "settings": [],
-            "command": "python -m multiscale.experiments.error_attribution " + " ".join(argv or [])}
+            "command": "python -m multiscale.experiments.error_attribution " + " ".join(sys.argv[1:] if argv is None else argv)}
     data["profile_bin_mm"] = PROFILE_BIN_FRACTION * load_scene(args.scene, base)["analysis"]["bin_mm"]
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
