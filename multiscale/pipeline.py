@@ -14,9 +14,8 @@ from __future__ import annotations
 import json
 import os
 import resource
-import shutil
 import time
-from dataclasses import asdict, dataclass, is_dataclass, replace
+from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
 
 import ab_models
@@ -29,25 +28,20 @@ from mpi4py import MPI
 
 from . import __version__, checks, outdir, resume
 from .atomic import atomic_path, write_json, write_text
-from .binning import COMPONENTS, BinGrid, compare_bins
+from .binning import BinGrid, compare_bins
 from .bond_parameters import bond_coefficient_rule, bond_parameters
-from .errors import SceneError, on_root
+from .errors import on_root
 from .fe_settings import fe_settings
 from .geometry import WallGeometry, geometry_from_scene
+from .import_fe import imported_fe
+from .measures import StepRecorder, agent_virial, surface_radii, write_agents_vtp, write_step_outputs
 from .provenance import RESOLVED_SCENE, provenance, provenance_footer, utc_now, write_resolved_scene
-from .render import render_agent_stress, render_fe_stress, shared_range
-from .report import (run_report_markdown, table_markdown, write_bins_csv, write_heatmaps, write_pvd,
-                     write_radii_csv, write_radii_plot)
+from .report import run_report_markdown, table_markdown, write_bins_csv, write_heatmaps
 from .scene import ANALYSIS_ITEMS, needs_agents
 
 #: agents snapped onto a symmetry plane keep this x min_distance from each other
 #: (`seed`; pairs from the two sides of the plane could otherwise nearly coincide)
 PLANAR_DISTANCE = 0.8
-#: the agents' ParaView time series: SERIES_FILE lists one SERIES_STEP_FILE per load step
-SERIES_FILE = "agents.pvd"
-SERIES_STEP_FILE = "agents_{step:03d}.vtp"
-
-
 @dataclass(frozen=True)
 class FEResult:
     """The FE pressurisation: its summary blocks and the history file it wrote."""
@@ -185,7 +179,8 @@ def run_scene(scene: dict, stage: Path, comm=None, progress: bool = True, verdic
     verdict = checks.Verdict() if verdict is None else verdict
     t_start = time.perf_counter()
     if scene["coupling"]["fe_history"]:
-        fe = imported_fe(scene, stage, comm)
+        material, fe_block = imported_fe(scene, stage, comm)
+        fe = FEResult(material=material, fe=fe_block, history_path=stage / "fe_history.h5")
     elif restartable:
         fe = run_fe_restartable(scene, stage, comm, progress)
     else:
@@ -296,70 +291,6 @@ def run_fe(scene: dict, stage: Path, comm, progress: bool) -> FEResult:
     (The one call of the FE model: its settings come from the scene here.)"""
     blocks = fe_models.run_pressurization(fe_settings(scene), stage, comm=comm, progress=progress)
     return FEResult(material=blocks["material"], fe=blocks["fe"], history_path=stage / "fe_history.h5")
-
-
-#: output items that need the FE cell stress (an imported history may have none)
-FE_STRESS_ITEMS = ANALYSIS_ITEMS
-#: relative tolerance of the scene's geometry against an imported history's mesh
-GEOMETRY_RTOL = 1e-6
-
-
-def imported_fe(scene: dict, stage: Path, comm) -> FEResult:
-    """The FE stage replaced by the history file named by coupling.fe_history: read and
-    checked against the scene (`check_history_against_scene`) on every rank, copied into
-    stage/fe_history.h5 by rank 0 (removed at the end unless the output asks for it)."""
-    t0 = time.perf_counter()
-    source = Path(scene["coupling"]["fe_history"])
-    try:
-        history = coupling.read_fe_history(source)
-    except coupling.CouplingError as exc:
-        raise SceneError(f"coupling.fe_history: {exc}") from None
-    check_history_against_scene(scene, history, source)
-    if comm.rank == 0:
-        shutil.copyfile(source, stage / "fe_history.h5")
-    comm.barrier()
-    material = history.attrs.get("material") or {"source": str(source)}
-    fe = {"cells": int(history.cells.shape[0]), "nodes": int(history.nodes.shape[0]),
-          "dofs": int(3 * history.nodes.shape[0]), "load_steps": int(history.n_steps - 1),
-          "inner_radius_mm": float(history.inner_radius_mm[-1]),
-          "outer_radius_mm": float(history.outer_radius_mm[-1]),
-          "pressure_mpa": float(history.pressure_mpa[-1]), "ends": history.attrs.get("ends"),
-          "sector": history.attrs.get("sector"), "has_stress": history.has_stress,
-          "imported_from": str(source.resolve()), "history": "fe_history.h5",
-          "wall_s": time.perf_counter() - t0}
-    return FEResult(material=material, fe=fe, history_path=stage / "fe_history.h5")
-
-
-def check_history_against_scene(scene: dict, history, source: Path) -> None:
-    """SceneError naming the first scene key that contradicts an imported FE history:
-    geometry.length_mm / inner_radius_mm / outer_radius_mm (x extent, least and largest
-    distance of the reference nodes from the axis, to GEOMETRY_RTOL), geometry.sector,
-    loading.ends, loading.pressure_kpa (the last step's, to 1e-9), and output items the
-    history cannot give (fe_xdmf; the analysis items without FE cell stress). The mesh,
-    material, solver keys and loading.load_steps are the file's and not checked."""
-    g, load, items = scene["geometry"], scene["loading"], scene["output"]["items"]
-    r0 = np.hypot(history.nodes[:, 1], history.nodes[:, 2])
-    found = {"geometry.length_mm": float(np.ptp(history.nodes[:, 0])),
-             "geometry.inner_radius_mm": float(r0.min()), "geometry.outer_radius_mm": float(r0.max())}
-    for key, value in found.items():
-        want = g[key.split(".")[1]]
-        if abs(value - want) > GEOMETRY_RTOL * want:
-            raise SceneError(f"{key} = {want} disagrees with coupling.fe_history {source} ({value:.9g} mm "
-                             "in its reference mesh); set it to the file's value")
-    for key, value in (("geometry.sector", history.attrs.get("sector")), ("loading.ends", history.attrs.get("ends"))):
-        want = g["sector"] if key == "geometry.sector" else load["ends"]
-        if value is not None and value != want:
-            raise SceneError(f"{key} = {want!r} disagrees with coupling.fe_history {source} ({value!r})")
-    p_kpa = float(history.pressure_mpa[-1]) * 1e3
-    if abs(p_kpa - load["pressure_kpa"]) > 1e-9 * max(p_kpa, 1e-300):
-        raise SceneError(f"loading.pressure_kpa = {load['pressure_kpa']} disagrees with coupling.fe_history "
-                         f"{source} (last step at {p_kpa:.9g} kPa); set it to the file's value")
-    if "fe_xdmf" in items:
-        raise SceneError("output.items: fe_xdmf needs the FE stage, which coupling.fe_history replaces; leave it out")
-    no_stress = sorted(set(items) & FE_STRESS_ITEMS)
-    if not history.has_stress and no_stress:
-        raise SceneError(f"output.items: {', '.join(no_stress)} need the FE cell stress, which coupling.fe_history "
-                         f"{source} does not hold; leave them out (with summary and radii the run gives the radii only)")
 
 
 def run_fe_restartable(scene: dict, stage: Path, comm, progress: bool) -> FEResult:
@@ -555,49 +486,6 @@ def measure(scene: dict, geometry: WallGeometry, history, driven: Driven, t0: fl
                     analysis_s=time.perf_counter() - ta)
 
 
-def agent_virial(scene: dict, geometry: WallGeometry, history, mirrored, field, nlist=None) -> np.ndarray:
-    """The real agents' virial stress (n_real,3,3) MPa in the mirrored tissue's state, with
-    the volume per agent of analysis.stress_volume at the last step of ``history``. An agent
-    on a symmetry plane is half inside the domain (a quarter on two planes): it counts so
-    in the volume per agent (and, in `measure`, in the bin averages). ``nlist`` None builds
-    a list of its own (the drive's list is left as it is)."""
-    volume = None
-    if scene["analysis"]["stress_volume"] == "tissue":
-        volume = geometry.deformed_wall_volume(history) / float(symmetry.agent_share(mirrored).sum())
-    return ab_models.tissue_virial_stress(mirrored, field, volume=volume, nlist=nlist)[:mirrored.n_real]
-
-
-def history_until(history, step: int):
-    """The FE history cut after load step ``step`` (its last step is then ``step``: load,
-    pressure, displacement and surface radii; the cell stresses stay the final ones)."""
-    n = step + 1
-    return replace(history, load=history.load[:n], pressure_mpa=history.pressure_mpa[:n],
-                   displacement=history.displacement[:n], inner_radius_mm=history.inner_radius_mm[:n],
-                   outer_radius_mm=history.outer_radius_mm[:n])
-
-
-def surface_radii(scene: dict, geometry: WallGeometry, history, tissue, operator, step: int = -1) -> dict:
-    """FE and AB lumen and outer radii (mm) at load step ``step`` (default the last) for the
-    tissue as it is. An AB surface radius is the FE one plus the mean radial deviation of
-    the AB surface agents (within one agent diameter of the surface in the reference state)
-    from their FE-interpolated positions."""
-    final_fe = tissue.reference + operator.apply(history.displacement[step])
-    r_fe = np.hypot(final_fe[:, 1], final_fe[:, 2])
-    r_ab = np.hypot(tissue.positions[:, 1], tissue.positions[:, 2])
-    depth = 2 * scene["agents"]["radius_mm"]
-    fe_inner = float(history.inner_radius_mm[step])
-    fe_outer = float(history.outer_radius_mm[step])
-
-    def ab_radius(fe_radius: float, layer: np.ndarray) -> float:
-        if not layer.any():
-            return float("nan")
-        return float(fe_radius + np.mean(r_ab[layer] - r_fe[layer]))
-
-    return {"fe_inner": fe_inner, "fe_outer": fe_outer,
-            "ab_inner": ab_radius(fe_inner, geometry.near_lumen(tissue.reference, depth)),
-            "ab_outer": ab_radius(fe_outer, geometry.near_outer(tissue.reference, depth))}
-
-
 def write(scene: dict, stage: Path, items: set, bonded: Bonded, measured: Measured,
           warnings: list[str] = ()) -> float:
     """Write the asked-for result files into `stage` (`warnings` head table.md); returns the
@@ -621,98 +509,6 @@ def write(scene: dict, stage: Path, items: set, bonded: Bonded, measured: Measur
         with atomic_path(stage / "agents.h5") as tmp:
             ab_models.save_tissue(tmp, measured.tissue)
     return seconds
-
-
-def write_agents_vtp(path: Path, tissue, virial: np.ndarray) -> None:
-    """The real agents (``tissue``) as VTK PolyData with point arrays radius and layer
-    (``ab_models.write_vtp``), <component>_stress_mpa and pressure_mpa (virial, MPa),
-    virial_stress_mpa (9 components), displacement_mm (position - reference) and mobile (3
-    flags, 1 = free on that axis)."""
-    cyl = cylindrical_components(tissue.positions, virial)
-    data = {f"{n}_stress_mpa": cyl[:, k] for k, n in enumerate(COMPONENTS)}
-    data["pressure_mpa"] = ab_models.virial_pressure(virial)
-    data["virial_stress_mpa"] = virial
-    data["displacement_mm"] = tissue.positions - tissue.reference
-    data["mobile"] = tissue.mobile
-    with atomic_path(path) as tmp:
-        ab_models.write_vtp(tmp, tissue, data)
-
-
-class StepRecorder:
-    """The drive's per-step hook (``coupling.drive_tissue(on_step=...)``; called once more
-    with step 0 before driving): after each load step the FE and AB surface radii
-    (`surface_radii` at that step, in ``radii``) and, with ``series_dir``, the agents of the
-    ParaView time series (SERIES_STEP_FILE, `write_agents_vtp`, virial stress at that step's
-    relaxed state with a neighbour list of its own). The last step's file is written by
-    `write_step_outputs` from the final measurement."""
-
-    def __init__(self, scene: dict, geometry: WallGeometry, history, operator, field, series_dir: Path | None,
-                 record_file: Path | None = None):
-        self.scene, self.geometry, self.history = scene, geometry, history
-        self.operator, self.field, self.series_dir = operator, field, series_dir
-        # per step: step, pressure_kpa, fe/ab inner/outer (mm); with ``record_file`` kept there
-        # too, so that a resumed drive, which starts after its last checkpoint, has the
-        # earlier steps' rows (the steps it repeats are recorded again, to the same values)
-        self.record_file = record_file
-        self.rows: dict[int, dict] = {}
-        if record_file is not None and record_file.is_file():
-            self.rows = {int(r["step"]): r for r in json.loads(record_file.read_text())}
-        self.series_s = 0.0
-
-    @property
-    def radii(self) -> list[dict]:
-        """The rows of the steps recorded so far, in step order."""
-        return [self.rows[k] for k in sorted(self.rows)]
-
-    @property
-    def series(self) -> list[tuple]:
-        """Per recorded step: (step, pressure kPa, SERIES_STEP_FILE name)."""
-        return [(r["step"], r["pressure_kpa"], SERIES_STEP_FILE.format(step=r["step"])) for r in self.radii]
-
-    def __call__(self, step: int, pressure_kpa: float, tissue) -> None:
-        real = symmetry.real_agents(tissue)
-        radii = surface_radii(self.scene, self.geometry, self.history, real, self.operator, step)
-        self.rows[int(step)] = {"step": int(step), "pressure_kpa": float(pressure_kpa), **radii}
-        if self.record_file is not None:
-            write_json(self.record_file, self.radii)
-        if self.series_dir is None:
-            return
-        if step < self.history.n_steps - 1:
-            t0 = time.perf_counter()
-            virial = agent_virial(self.scene, self.geometry, history_until(self.history, step), tissue, self.field)
-            write_agents_vtp(self.series_dir / SERIES_STEP_FILE.format(step=step), real, virial)
-            self.series_s += time.perf_counter() - t0
-
-
-def write_step_outputs(scene: dict, stage: Path, items: set, history, measured: Measured,
-                       recorder: StepRecorder) -> dict:
-    """The per-step radii (radii.csv, radii.png), the agents' time series (its last step
-    and SERIES_FILE) and the renders (fe_stress.png, agents_stress.png); returns the
-    summary entries with their wall times (s)."""
-    out = {}
-    ends = scene["loading"]["ends"]
-    if "radii" in items:
-        write_radii_csv(stage / "radii.csv", recorder.radii)
-        write_radii_plot(stage / "radii.png", recorder.radii, f"Surface radii, {scene['name']}, ends {ends}")
-    if recorder.series_dir is not None and measured.virial is not None:
-        t0 = time.perf_counter()
-        write_agents_vtp(stage / recorder.series[-1][2], measured.tissue, measured.virial)
-        write_pvd(stage / SERIES_FILE, [(p, name) for _, p, name in recorder.series])
-        out["agents_series_s"] = recorder.series_s + time.perf_counter() - t0
-    if "renders" in items and measured.virial is not None:
-        fe_circ = np.asarray(history.stress_cylindrical)[:, 0]
-        ab_circ = measured.ab_cylindrical[:, 0]
-        clim = shared_range(fe_circ, ab_circ)
-        cut = scene["geometry"]["sector"] == "full"
-        title = f"{scene['name']}, ends {ends}, {history.pressure_mpa[-1] * 1e3:.2f} kPa"
-        deformed = history.nodes + history.displacement[-1]
-        out["render_s"] = {
-            "fe": render_fe_stress(stage / "fe_stress.png", history.nodes, history.cells, history.displacement[-1],
-                                   fe_circ, clim, f"FE circumferential Cauchy stress, {title}", cut),
-            "agents": render_agent_stress(stage / "agents_stress.png", measured.tissue.positions,
-                                          measured.tissue.radius, ab_circ, clim,
-                                          f"AB circumferential virial stress, {title}", cut, frame_points=deformed)}
-    return out
 
 
 def assemble_summary(scene: dict, fe: FEResult, planes, seeded: Seeded, bonded: Bonded, driven: Driven,

@@ -45,7 +45,7 @@ RECORD = outdir.RESUME_RECORD
 FE_RESULT = "fe_result.json"
 CHECKPOINTS = "checkpoints"
 #: what a finished run no longer needs (removed before the swap)
-#: the per-step radii recorded so far (`multiscale.pipeline.StepRecorder`)
+#: the per-step radii recorded so far (`multiscale.measures.StepRecorder`)
 STEP_RECORD = "step_radii.json"
 RESTART_FILES = ("fe_steps", CHECKPOINTS, FE_RESULT, STEP_RECORD)
 KILL_ENV = "MULTISCALE_KILL_AT"

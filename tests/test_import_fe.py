@@ -16,7 +16,7 @@ from coupling.import_fe import VTK_TO_DOLFINX_HEX, import_fe, surface_radii_per_
 from multiscale.cli import main
 from multiscale.errors import SceneError
 from multiscale.exact_history import exact_tube_history
-from multiscale.pipeline import check_history_against_scene
+from multiscale.import_fe import check_history_against_scene
 from multiscale.scene import load_scene
 
 DOLFINX_TO_VTK = np.argsort(VTK_TO_DOLFINX_HEX)

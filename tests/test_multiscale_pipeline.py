@@ -12,7 +12,8 @@ from fe_models.mesh import tube_arrays
 from matplotlib.pyplot import imread
 
 from multiscale.experiments.pressurization import report_markdown
-from multiscale.pipeline import SERIES_FILE, drop_outside_mesh
+from multiscale.measures import SERIES_FILE
+from multiscale.pipeline import drop_outside_mesh
 from multiscale.render import WINDOW_SIZE
 from multiscale.scene import load_scene
 

@@ -38,7 +38,7 @@ from ab_models import symmetry
 from coupling.cylindrical import cylindrical_components
 from mpi4py import MPI
 
-from multiscale import pipeline
+from multiscale import measures, pipeline
 from multiscale.atomic import write_json_and_markdown
 from multiscale.binning import COMPONENTS, BinGrid, compare_bins
 from multiscale.geometry import geometry_from_scene
@@ -111,7 +111,7 @@ def run_case(scene, history, progress=False):
     _, _, _, stress_aff, profile_aff = binned(scene, geometry, history, t, driven.field, driven.nlist, affine)
     dev = np.linalg.norm(t.positions[:n] - affine[:n], axis=1) / scene["agents"]["radius_mm"]
     real = symmetry.real_agents(t)
-    radii = pipeline.surface_radii(scene, geometry, history, real, operator)
+    radii = measures.surface_radii(scene, geometry, history, real, operator)
     record = {"agents": int(n), "ab_wall_s": ab_s, "stress": stress, "affine_stress": stress_aff,
               "nonaffine_rms_r": float(np.sqrt(np.mean(dev ** 2))), "nonaffine_mean_r": float(dev.mean()),
               "radial_profile_pct": profile, "affine_radial_profile_pct": profile_aff,
