@@ -19,7 +19,9 @@ from multiscale import cli, resume
 from test_fe_mpi import mpirun_command
 
 #: keys of summary.json that are measured times or memory, not model results
-TIMING = ("s_per_newton_iteration", "timings", "peak_rss_mib")
+#: what differs between two runs of the same model: times, and the provenance's command line
+#: and clock (the rest of the provenance, the resolved scene included, must be equal)
+TIMING = ("s_per_newton_iteration", "timings", "peak_rss_mib", "command", "started_utc", "ended_utc")
 #: the coarse scene with a checkpoint every 50 iterations of its ~170-iteration final equilibration
 SETS = ["--set", "coupling.checkpoint_every=50"]
 KILLS = ["fe_step:1", "fe_done", "drive_step:1", "equilibrate:2", "write"]
