@@ -171,10 +171,12 @@ def case_markdown(summary: dict, ends: str, folder: Path | None, prefix: str = "
     if s["ab"].get("radii_per_step"):
         lines += [f"#### Surface radii at every load step (mm), ends {ends}", "",
                   radii_markdown(s["ab"]["radii_per_step"])]
-    lines += [f"Agents {s['ab']['agents']:,}, bonds {s['ab']['bonds']:,}; FE {s['fe']['cells']} "
-              f"cells, {s['fe']['dofs']} dofs, {s['fe']['newton_iterations']} Newton iterations; "
-              f"wall time FE {s['fe']['wall_s']:.1f} s, AB {s['ab']['wall_s']:.1f} s, "
-              f"total {s['wall_s']:.1f} s.", ""]
+    fe = s["fe"]
+    newton = f", {fe['newton_iterations']} Newton iterations" if "newton_iterations" in fe else ""
+    source = f" (imported from {fe['imported_from']})" if "imported_from" in fe else ""
+    lines += [f"Agents {s['ab']['agents']:,}, bonds {s['ab']['bonds']:,}; FE{source} {fe['cells']} "
+              f"cells, {fe['dofs']} dofs{newton}; wall time FE {fe['wall_s']:.1f} s, "
+              f"AB {s['ab']['wall_s']:.1f} s, total {s['wall_s']:.1f} s.", ""]
     for name, caption in PICTURES.items():
         if folder is not None and (Path(folder) / name).exists():
             lines += [f"![{caption}]({prefix}{name})", "", f"*{caption}*", ""]

@@ -316,7 +316,8 @@ def test_fe_only_scene_runs_no_agents(capsys, tmp_path):
     assert code == 0
     summary = strict_json(tmp_path / "o" / "summary.json")
     assert "fe" in summary and "ab" not in summary and "stress" not in summary
-    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == [outdir.RUN_MARKER, "summary.json"]
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == [outdir.RUN_MARKER, "resume.json",
+                                                                 "scene.resolved.toml", "summary.json"]
 
 
 def test_scenes_lists_size_and_estimated_time(capsys):
