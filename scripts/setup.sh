@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs everything the project needs on a fresh Debian 12/13 machine (run as root or
-# with sudo available): Debian's dolfinx and scientific stack, OpenBLAS, then a virtual
+# with sudo available): Debian's dolfinx and scientific stack, OpenBLAS, Mesa's EGL (the
+# off-screen renders of pyvista/vtk need no X server with it), then a virtual
 # environment made by Debian's own /usr/bin/python3 with --system-site-packages, and the
 # project in editable mode. Idempotent: a second run only checks.
 set -euo pipefail
@@ -9,7 +10,7 @@ cd "$here"
 
 debs=(python3-dolfinx-real libopenblas0-pthread python3-numba python3-scipy python3-h5py
       python3-meshio python3-matplotlib python3-tqdm python3-pytest python3-venv python3-pip
-      openmpi-bin)
+      openmpi-bin libegl1 libegl-mesa0 libgl1-mesa-dri)
 missing=()
 for p in "${debs[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
