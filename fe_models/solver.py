@@ -370,9 +370,11 @@ class PressurizedTube:
         return its, reason, setup
 
     def _note_pc_source(self):
-        """Remember the state whose Jacobian the preconditioner is about to be built from."""
+        """Remember the state whose Jacobian the preconditioner is about to be built from
+        (all of them: a factorisation may depend on the ones before it, e.g. its reused
+        analysis; a ramp builds a few)."""
         source = (self.u.x.array.copy(), float(self.pressure.value))
-        self._pc_sources = self._pc_sources[:1] + [source]
+        self._pc_sources = self._pc_sources + [source]
 
     def restart_state(self):
         """What a restarted ramp needs besides u (``restore``): the preconditioner's flags
@@ -386,9 +388,8 @@ class PressurizedTube:
 
     def restore(self, u_local, state):
         """Set u (this rank's local dof values) and the solver state of ``restart_state``.
-        The preconditioner is rebuilt from the same Jacobians as before (the first one for
-        the factorisation's analysis, then the latest), so the restarted ramp repeats the
-        uninterrupted one bit for bit."""
+        The preconditioner is rebuilt from the same Jacobians as before, in the same order,
+        so the restarted ramp repeats the uninterrupted one bit for bit."""
         for u_src, p_src in state["pc_sources"]:
             self.u.x.array[:] = u_src
             self.pressure.value = PETSc.ScalarType(p_src)

@@ -56,7 +56,7 @@ def export_vtu_series(history, folder, steps=None):
         meshio.write(folder / name, meshio.Mesh(history.nodes, _hex_block(history),
                                                 point_data={"displacement": history.displacement[k]},
                                                 cell_data=cell_data))
-        entries.append(f'<DataSet timestep="{history.pressure_mpa[k] * 1e3!r}" file="{name}"/>')
+        entries.append(f'<DataSet timestep="{float(history.pressure_mpa[k]) * 1e3!r}" file="{name}"/>')
     pvd = folder / "series.pvd"
     pvd.write_text('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1"><Collection>\n'
                    + "\n".join(entries) + "\n</Collection></VTKFile>\n")
@@ -76,10 +76,10 @@ def export_mesh_csv(history, folder, node_ids=False, seed=0):
         path = folder / f"u{k}.csv"
         if node_ids:
             order = rng.permutation(len(u))
-            rows = [f"{i + 1},{u[i, 0]!r},{u[i, 1]!r},{u[i, 2]!r}" for i in order]
+            rows = [f"{i + 1},{float(u[i, 0])!r},{float(u[i, 1])!r},{float(u[i, 2])!r}" for i in order]
             path.write_text("node,ux,uy,uz\n" + "\n".join(rows) + "\n")
         else:
-            path.write_text("ux,uy,uz\n" + "\n".join(f"{a!r},{b!r},{c!r}" for a, b, c in u) + "\n")
+            path.write_text("ux,uy,uz\n" + "\n".join(f"{a!r},{b!r},{c!r}" for a, b, c in u.tolist()) + "\n")
         csvs.append(path)
     return [mesh] + csvs
 
@@ -162,7 +162,7 @@ def _cli_error(capsys, argv):
 
 
 def test_bad_sources_exit_2_naming_file_and_step(exact_history, tmp_path, capsys):
-    kpa = ",".join(repr(p * 1e3) for p in exact_history.pressure_mpa)
+    kpa = ",".join(repr(float(p) * 1e3) for p in exact_history.pressure_mpa)
     out = str(tmp_path / "h.h5")
     # wrong cell type
     tet = tmp_path / "tet.vtu"
@@ -261,7 +261,7 @@ def test_round_trip_of_our_fe_output_gives_identical_agent_tables(tmp_path, monk
     sources = {"xdmf": [export_xdmf(original, tmp_path)], "csv": export_mesh_csv(original, tmp_path, node_ids=True)}
     for name, files in sources.items():
         history = tmp_path / f"{name}.h5"
-        args = ["--times-are-kpa"] if name == "xdmf" else ["--pressure-kpa", ",".join(repr(p) for p in kpa)]
+        args = ["--times-are-kpa"] if name == "xdmf" else ["--pressure-kpa", ",".join(repr(float(p)) for p in kpa)]
         assert main(["import-fe", *map(str, files), "--out", str(history), *args]) == 0
         _assert_same_history(coupling.read_fe_history(history), original, radii_exact=True)
         summary = _run(["--set", f"coupling.fe_history='{history}'"], tmp_path / name)

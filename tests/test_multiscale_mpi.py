@@ -13,8 +13,8 @@ pytestmark = [pytest.mark.mpi, pytest.mark.slow]
 
 def _numbers(tree, prefix=""):
     """Flatten the numeric leaves of a summary, leaving out what measures cost rather than
-    result: wall times, timings, rank counts, peak memory and the FE linear solver's
-    counters (which depend on the partition)."""
+    result: wall times (the provenance's per-stage ones too), timings, rank and thread counts,
+    peak memory and the FE linear solver's counters (which depend on the partition)."""
     out = {}
     if isinstance(tree, dict):
         for k, v in tree.items():
@@ -25,7 +25,8 @@ def _numbers(tree, prefix=""):
     elif isinstance(tree, (int, float)) and not isinstance(tree, bool):
         parts = prefix.split(".")
         cost = (parts[-1].endswith("_s") or "timings" in parts or "ranks" in parts or "peak_rss_mib" in parts
-                or any(w in prefix for w in ("krylov", "linear", "factoriz", "s_per_newton")))
+                or any(w in prefix for w in ("krylov", "linear", "factoriz", "s_per_newton"))
+                or any(w in parts for w in ("wall_s", "mpi_ranks", "threads")))
         if not cost:
             out[prefix] = float(tree)
     return out

@@ -52,7 +52,7 @@ def test_run_agents_writes_the_summary_from_the_step_results(scene, history, tmp
     fe = pipeline.FEResult(material={"source": "exact"}, fe={"cells": len(history.cells)}, history_path=path)
     summary = pipeline.run_agents(scene, tmp_path, fe, progress=False, t_start=0.0)
     assert list(summary) == ["scene", "package_version", "geometry", "material", "fe", "ab", "stress",
-                             "analysis_wall_s", "wall_s", "peak_rss_mib"]
+                             "analysis_wall_s", "wall_s", "peak_rss_mib", "provenance"]
     assert json.loads((tmp_path / "summary.json").read_text()) == json.loads(json.dumps(summary))
     for name in ["bins.csv", "table.md", "agents.h5", "fe_history.h5"]:
         assert (tmp_path / name).is_file(), name
