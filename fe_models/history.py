@@ -23,6 +23,7 @@ so a reader never sees a half-written history.
 
 from __future__ import annotations
 
+import hashlib
 import importlib.metadata
 import json
 import pathlib
@@ -134,12 +135,21 @@ def step_path(steps_dir, step, rank):
     return pathlib.Path(steps_dir) / f"step-{step:04d}.rank-{rank}.h5"
 
 
-def write_step(steps_dir, step, rank, u_local, solver_state, position, record, displacement=None):
+def partition_fingerprint(V) -> str:
+    """sha256 of this rank's dof coordinates (local dofs, ghosts included, in local order) of
+    the function space V: equal only for the same mesh partition and dof numbering, which a
+    restart file's local arrays need."""
+    return hashlib.sha256(np.ascontiguousarray(V.tabulate_dof_coordinates()).tobytes()).hexdigest()
+
+
+def write_step(steps_dir, step, rank, u_local, solver_state, position, record, displacement=None,
+               partition=""):
     """One rank's restart file of a completed load step (written under a temporary name and
     renamed: a file that exists is complete). Datasets (fletcher32-checksummed):
     ``u_local`` this rank's dof values, ``pc_source_K`` the states the preconditioner was
     built from, and on rank 0 ``displacement`` (N,3) mm in input order; attributes
-    ``record``, ``position`` (step, load factor, cutback level) and ``solver`` (JSON)."""
+    ``record``, ``position`` (step, load factor, cutback level), ``solver`` (JSON) and
+    ``partition`` (`partition_fingerprint` of the rank's dofs)."""
     path = step_path(steps_dir, step, rank)
     tmp = path.with_name(path.name + ".tmp")
     solver = {k: v for k, v in solver_state.items() if k != "pc_sources"}
@@ -153,6 +163,7 @@ def write_step(steps_dir, step, rank, u_local, solver_state, position, record, d
         h.attrs["record"] = json.dumps(record)
         h.attrs["position"] = json.dumps(list(position))
         h.attrs["solver"] = json.dumps(solver)
+        h.attrs["partition"] = partition
     tmp.replace(path)
     return path
 
@@ -173,7 +184,7 @@ def read_step(steps_dir, step, rank):
         solver = json.loads(h.attrs["solver"])
         pressures = solver.pop("pc_pressures_mpa")
         solver["pc_sources"] = [(h[f"pc_source_{k}"][()], p) for k, p in enumerate(pressures)]
-        return {"u_local": h["u_local"][()], "solver": solver,
+        return {"u_local": h["u_local"][()], "solver": solver, "partition": str(h.attrs.get("partition", "")),
                 "displacement": h["displacement"][()] if "displacement" in h else None,
                 "record": json.loads(h.attrs["record"]), "position": json.loads(h.attrs["position"])}
 

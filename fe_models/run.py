@@ -115,6 +115,10 @@ def _resume_ramp(problem, femesh, steps_dir, comm) -> tuple[_Ramp, tuple | None]
     with u and the solver restored to the last of them; (fresh ramp, None) if there is none."""
     ramp = _fresh_ramp(problem, femesh, comm)
     done = comm.bcast(history.completed_steps(steps_dir, comm.size) if comm.rank == 0 else None, root=0)
+    if done and not all(comm.allgather(_same_partition(steps_dir, problem, comm.rank))):
+        # the mesh was partitioned otherwise than in the run that saved the steps (the graph
+        # partitioner need not repeat itself): their local arrays do not fit, start afresh
+        done = 0
     step = None
     for k in range(1, done + 1):
         step, error = _read_step(steps_dir, k, problem, comm.rank)
@@ -130,6 +134,15 @@ def _resume_ramp(problem, femesh, steps_dir, comm) -> tuple[_Ramp, tuple | None]
         return ramp, None
     problem.restore(step["u_local"], step["solver"])
     return ramp, tuple(step["position"])
+
+
+def _same_partition(steps_dir, problem, rank) -> bool:
+    """Whether this rank's file of load step 1 was written by the same mesh partition."""
+    try:
+        saved = history.read_step(steps_dir, 1, rank)["partition"]
+    except (OSError, KeyError, ValueError):
+        return True  # a damaged file is reported by _read_step
+    return saved == history.partition_fingerprint(problem.V)
 
 
 def _read_step(steps_dir, k, problem, rank):
@@ -149,6 +162,7 @@ def _ramp(problem, gather, femesh, loading, comm, progress, steps_dir=None, on_s
     ``steps_dir`` each completed step is saved there (``history.write_step``) and a ramp
     continues after the steps already saved; ``on_step(step)`` is called after each step."""
     start = None
+    partition = history.partition_fingerprint(problem.V) if steps_dir is not None else ""
     if steps_dir is not None:
         pathlib.Path(steps_dir).mkdir(parents=True, exist_ok=True)
         ramp, start = _resume_ramp(problem, femesh, steps_dir, comm)
@@ -169,7 +183,7 @@ def _ramp(problem, gather, femesh, loading, comm, progress, steps_dir=None, on_s
         if steps_dir is not None:
             history.write_step(steps_dir, problem.ramp_position[0], comm.rank, u.x.array,
                                problem.restart_state(), problem.ramp_position,
-                               dataclasses.asdict(rec), U)
+                               dataclasses.asdict(rec), U, partition)
             comm.barrier()
         if on_step is not None:
             on_step(problem.ramp_position[0])

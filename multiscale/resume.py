@@ -20,7 +20,7 @@ are those of the killed run, and runs the stored scene again: the FE stage conti
 its last saved load step (or is skipped when complete), seeding, relaxation and bonding are
 recomputed (deterministic, and cheaper than storing them), and the drive continues from
 its latest checkpoint. The model is deterministic (on Debian 12; Debian 13's PETSc/MUMPS
-repeat an FE ramp only to ~1e-13, docs/fe_models.md): the summary equals the uninterrupted
+sometimes repeat an FE ramp only to ~1e-13, docs/fe_models.md): the summary equals the uninterrupted
 run's in every value but the times. The restart files are removed before the folder is
 swapped in as OUT; resume.json stays as the run's record.
 

@@ -8,6 +8,8 @@ import pytest
 
 pytest.importorskip("dolfinx")
 
+from petsc4py import PETSc  # noqa: E402
+
 from fe_models import FEInputError  # noqa: E402
 from fe_models.history import STEPS_DIR, read_history, step_path  # noqa: E402
 from fe_models.run import run_pressurization  # noqa: E402
@@ -15,6 +17,11 @@ from multiscale.fe_settings import fe_settings  # noqa: E402
 from multiscale.scene import load_scene  # noqa: E402
 
 TIMING_KEYS = ("wall_s", "solve_s", "s_per_newton_iteration", "timings")
+#: whether an FE ramp repeats itself bit for bit here: with Debian 12's PETSc 3.18 / MUMPS 5.5
+#: it does; with Debian 13's PETSc 3.22 / MUMPS 5.7 two uninterrupted lagged_lu ramps in one
+#: process sometimes differ (~4e-13 in the radii, one Newton iteration), so a restart there
+#: is compared to 1e-9 (as under MPI)
+FE_REPRODUCIBLE = PETSc.Sys.getVersion() < (3, 20, 0)
 
 
 class Stop(Exception):
@@ -44,25 +51,19 @@ def without_timings(fe):
 def test_restarted_ramp_repeats_the_uninterrupted_one(tmp_path, linear, stop):
     s = settings(linear)
     whole = run_pressurization(s, tmp_path / "whole", progress=False)
-    again = run_pressurization(s, tmp_path / "again", progress=False)
-    a = read_history(tmp_path / "whole" / "fe_history.h5")
-    reproducible = all(np.array_equal(a[k], v) for k, v in read_history(tmp_path / "again" / "fe_history.h5").items()
-                       if k != "attrs")
     with pytest.raises(Stop):
         run_pressurization(s, tmp_path / "cut", progress=False, restartable=True, on_step=stop_after(stop))
     assert not (tmp_path / "cut" / "fe_history.h5").exists()
     seen = []
     cut = run_pressurization(s, tmp_path / "cut", progress=False, restartable=True, on_step=seen.append)
     assert seen == list(range(stop + 1, 5))
-    b = read_history(tmp_path / "cut" / "fe_history.h5")
-    if not reproducible:
-        # PETSc 3.22 / MUMPS 5.7 (Debian 13) repeat this ramp only to ~1e-13 (two uninterrupted
-        # ramps in one process take different Newton iteration counts): as close as that
+    a, b = read_history(tmp_path / "whole" / "fe_history.h5"), read_history(tmp_path / "cut" / "fe_history.h5")
+    if not FE_REPRODUCIBLE:
         for key in a:
             if key != "attrs":
                 assert np.allclose(a[key], b[key], rtol=1e-9, atol=1e-12), key
         return
-    assert without_timings(cut["fe"]) == without_timings(whole["fe"]) == without_timings(again["fe"])
+    assert without_timings(cut["fe"]) == without_timings(whole["fe"])
     for key in a:
         if key != "attrs":
             assert np.array_equal(a[key], b[key]), key

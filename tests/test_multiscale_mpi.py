@@ -26,7 +26,7 @@ def _numbers(tree, prefix=""):
         parts = prefix.split(".")
         cost = (parts[-1].endswith("_s") or "timings" in parts or "ranks" in parts or "peak_rss_mib" in parts
                 or any(w in prefix for w in ("krylov", "linear", "factoriz", "s_per_newton"))
-                or any(w in parts for w in ("wall_s", "mpi_ranks", "threads")))
+                or any(w in parts for w in ("wall_s", "render_s", "mpi_ranks", "threads")))
         if not cost:
             out[prefix] = float(tree)
     return out

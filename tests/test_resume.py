@@ -12,6 +12,7 @@ import sys
 import h5py
 import numpy as np
 import pytest
+from petsc4py import PETSc
 
 import ab_models
 import coupling
@@ -57,31 +58,32 @@ def multiscale(*args, kill=None, ranks=1):
     return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
 
 
-def assert_as_reproducible(resumed: dict, whole: dict, again: dict, what: str) -> None:
-    """The resumed run's summary equals the uninterrupted one's bit for bit where two
-    uninterrupted runs do (Debian 12); where they do not (PETSc 3.22 / MUMPS 5.7 of Debian 13
-    repeat an FE ramp only to ~1e-13), every value is as close as those two runs are to each
-    other (x10, + 1e-12 relative) and every value they agree on is equal."""
-    if again == whole:
+#: whether an FE ramp repeats itself bit for bit here: with Debian 12's PETSc 3.18 / MUMPS 5.5
+#: it does; with Debian 13's PETSc 3.22 / MUMPS 5.7 two uninterrupted runs sometimes differ
+#: (~4e-13 in the FE radii, one Newton iteration): there a resumed run is compared to 1e-9
+FE_REPRODUCIBLE = PETSc.Sys.getVersion() < (3, 20, 0)
+
+
+def assert_resumed_equals(resumed: dict, whole: dict, what: str) -> None:
+    """Bit for bit where the FE is reproducible; otherwise every float to 1e-9 relative and
+    every integer but the solvers' iteration counters equal."""
+    if FE_REPRODUCIBLE:
         assert resumed == whole, what
         return
-    a, b, r = flat(whole), flat(again), flat(resumed)
+    a, r = flat(whole), flat(resumed)
     assert r.keys() == a.keys(), what
     for key, value in a.items():
-        if value == b[key] or not isinstance(value, float):
+        if isinstance(value, float):
+            assert r[key] == pytest.approx(value, rel=1e-9, abs=1e-15), (what, key)
+        elif not any(w in key for w in ("iteration", "krylov", "setups", "rebuilds")):
             assert r[key] == value, (what, key)
-        else:
-            assert abs(r[key] - value) <= 10 * abs(b[key] - value) + 1e-12 * abs(value), (what, key)
 
 
 @pytest.mark.slow
 def test_killed_runs_resume_to_the_uninterrupted_summary(tmp_path):
-    summaries = []
-    for name in ("whole", "again"):
-        run = multiscale("run", "coarse", "--out", str(tmp_path / name), *SETS)
-        assert run.returncode == 0, run.stderr
-        summaries.append(results(json.loads((tmp_path / name / "summary.json").read_text())))
-    expected, again = summaries
+    whole = multiscale("run", "coarse", "--out", str(tmp_path / "whole"), *SETS)
+    assert whole.returncode == 0, whole.stderr
+    expected = results(json.loads((tmp_path / "whole" / "summary.json").read_text()))
     for kill in KILLS:
         out = tmp_path / kill.replace(":", "-")
         killed = multiscale("run", "coarse", "--out", str(out), *SETS, kill=kill)
@@ -89,7 +91,7 @@ def test_killed_runs_resume_to_the_uninterrupted_summary(tmp_path):
         assert not out.exists() and len(list(tmp_path.glob(f".{out.name}.staging-*"))) == 1
         resumed = multiscale("run", "--resume", str(out))
         assert resumed.returncode == 0, (kill, resumed.stderr)
-        assert_as_reproducible(results(json.loads((out / "summary.json").read_text())), expected, again, kill)
+        assert_resumed_equals(results(json.loads((out / "summary.json").read_text())), expected, kill)
         record = json.loads((out / resume.RECORD).read_text())
         assert len(record["resumed"]) == 1
         assert not list(tmp_path.glob(f".{out.name}.staging-*"))
