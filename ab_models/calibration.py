@@ -40,6 +40,8 @@ from .seeding import default_min_distance, seed_poisson_disc
 from .preparation import box_mirror_walls, relax_overlaps
 from .tissue import make_tissue
 
+#: the block's Poisson-disc sample extends this many min distances beyond each face (`make_block`)
+SAMPLE_PADDING = 3.0
 DEFAULT_C10 = 0.035  # MPa, neo-Hookean placeholder target until fe_models ships media_paper.json
 MEDIA_JSON = Path(__file__).resolve().parents[1] / "fe_models" / "data" / "media_paper.json"
 
@@ -125,10 +127,19 @@ class UniaxialBlock:
 def make_block(size=(0.5, 0.3, 0.3), radius=0.015, min_distance=None, cutoff=1.5, seed=0, grip=2.0,
                rest_length="contact"):
     """Seed and bond a block [0, Lx] x [0, Ly] x [0, Lz] (mm) of agents of ``radius``;
-    grips are the agents within grip x radius of x = 0 and x = Lx."""
+    grips are the agents within grip x radius of x = 0 and x = Lx.
+
+    The block is cut from a Poisson-disc sample of a larger box (SAMPLE_PADDING x the
+    distance beyond every face), as the vessel's wall is cut from a sample of its bounding
+    box. A sample bounded by the block's own faces packs its faces more densely (nothing
+    competes from outside), and relaxing those agents away from the mirror walls crowds
+    the interior: 7.87 against 9.0 R^3 per agent at r = 0.045 mm, a network ~20 % stiffer
+    than the vessel's, which showed as a low agent stress in the vessel."""
     size = np.asarray(size, float)
     d = default_min_distance(radius) if not min_distance else float(min_distance)
-    p = seed_poisson_disc(None, [0, 0, 0], size, d, seed=seed)
+    pad = SAMPLE_PADDING * d
+    p = seed_poisson_disc(lambda q: np.all((q >= 0.0) & (q <= size), axis=1), -pad * np.ones(3), size + pad, d,
+                          seed=seed)
     if rest_length != "contact":
         # As the pipeline prepares the vessel: overlaps resolved by repulsion alone inside
         # mirror walls, then bonds at their relaxed lengths (a stress-free reference block).

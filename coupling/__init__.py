@@ -5,7 +5,7 @@ trilinear interpolation operator W (agents × FE nodes), read the FE history fil
 the agents along their interpolated trajectories (paper §2.3). Never imports fe_models.
 """
 from .errors import CouplingError
-from .drive import DriveReport, drive_tissue
+from .drive import DriveReport, drive_tissue, held_agents
 from .fe_history import FEHistory, read_fe_history, write_fe_history
 from .interpolation import (TrilinearInterpolation, apply_operator, build_interpolation,
                             interpolation_operator)
@@ -26,5 +26,6 @@ __all__ = [
     "read_fe_history",
     "write_fe_history",
     "drive_tissue",
+    "held_agents",
     "DriveReport",
 ]

@@ -229,25 +229,34 @@ def _follow_history(tissue, field, history: FEHistory, W: _Applier, report: Driv
             bar.close()
 
 
-def _fix_lumen_and_ends(tissue, final: np.ndarray, history: FEHistory, near_lumen, depth: float,
-                        diameter: float, fix_ends: bool) -> tuple[int, int]:
-    """Put the lumen agents (``near_lumen`` within ``depth`` mm, reference state) at their
-    final FE-interpolated positions and fix them; with ``fix_ends`` put the agents within one
-    ``diameter`` of the mesh's end planes at their interpolated x and fix them axially.
-    ``final`` (M,3) mm: the interpolated final positions of every tissue agent. Returns
-    (lumen agents, end agents)."""
+def held_agents(tissue, history: FEHistory, near_lumen, depth: float, diameter: float,
+                fix_ends: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The agents the final equilibration holds: (lumen (M,) bool, ends (M,) bool) over all
+    ``tissue`` agents (images False). Lumen: the real agents ``near_lumen`` within ``depth``
+    mm in the reference state (held in all components); ends, with ``fix_ends``: those within
+    one ``diameter`` mm of the FE mesh's end planes (held axially)."""
     real = np.arange(tissue.n_agents) < tissue.n_real
     lumen = np.asarray(near_lumen(tissue.reference, depth), bool) & real
-    tissue.positions[lumen] = final[lumen]
-    tissue.mobile[lumen] = False
-    n_end = 0
+    end = np.zeros(tissue.n_agents, bool)
     if fix_ends:
         x0, x1 = float(history.nodes[:, 0].min()), float(history.nodes[:, 0].max())
         xr = tissue.reference[:, 0]
         end = ((xr <= x0 + diameter) | (xr >= x1 - diameter)) & real
-        tissue.positions[end, 0] = final[end, 0]
-        tissue.mobile[end, 0] = False
-        n_end = int(end.sum())
+    return lumen, end
+
+
+def _fix_lumen_and_ends(tissue, final: np.ndarray, history: FEHistory, near_lumen, depth: float,
+                        diameter: float, fix_ends: bool) -> tuple[int, int]:
+    """Put the lumen agents (``held_agents``) at their final FE-interpolated positions and
+    fix them; with ``fix_ends`` put the end agents at their interpolated x and fix them
+    axially. ``final`` (M,3) mm: the interpolated final positions of every tissue agent.
+    Returns (lumen agents, end agents)."""
+    lumen, end = held_agents(tissue, history, near_lumen, depth, diameter, fix_ends)
+    tissue.positions[lumen] = final[lumen]
+    tissue.mobile[lumen] = False
+    tissue.positions[end, 0] = final[end, 0]
+    tissue.mobile[end, 0] = False
+    n_end = int(end.sum())
     if tissue.images is not None:
         tissue.images.apply(tissue.positions)
     tissue.invalidate()

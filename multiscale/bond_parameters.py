@@ -36,8 +36,9 @@ CALIBRATION_SOURCES = ("ab_models/calibration.py", "ab_models/forcefield.py", "a
 #: of 27 x 17 x 17 radii, ~930 agents, had an effective Poisson's ratio 0.35 against 0.44-0.45
 #: at 40 x 25 x 25 and 53 x 33 x 33 radii in plane strain)
 AUTO_BLOCK_RADII = (40.0, 25.0, 25.0)
-#: volume moduli K (MPa) the per-scene calibration chooses from
-AUTO_VOLUME_MODULI = (1.0,)
+#: volume moduli K (MPa) the per-scene calibration chooses from (by its block tests' score;
+#: results/error_attribution.md has the vessel's stresses with K = 1 and the choice)
+AUTO_VOLUME_MODULI = (1.0, 3.0, 10.0)
 
 
 def bond_calibration_path(name_or_path: str) -> Path:

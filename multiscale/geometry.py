@@ -48,6 +48,10 @@ class WallGeometry(Protocol):
         """(M,) bool: points within ``depth`` of any free surface of the wall (held in place
         while a pre-tensioned tissue settles)."""
 
+    def lumen_offset(self, points: np.ndarray, history) -> np.ndarray:
+        """(M,3) mm: the vector from each point to the lumen surface at the last step of
+        ``history``, along the surface normal (where the lumen pressure acts)."""
+
     def symmetry_planes(self, mirror_ends: bool = False) -> list[Plane]:
         """The planes across which agents are mirrored; with ``mirror_ends`` also the end
         planes of the modelled segment."""
@@ -109,6 +113,15 @@ class TubeGeometry:
 
     def near_outer(self, points, depth):
         return np.hypot(points[:, 1], points[:, 2]) > self.outer_radius - depth
+
+    def lumen_offset(self, points, history):
+        """Radially to the FE's mean deformed lumen radius."""
+        r = np.hypot(points[:, 1], points[:, 2])
+        out = np.zeros_like(points, dtype=float)
+        scale = (float(history.inner_radius_mm[-1]) - r) / r
+        out[:, 1] = points[:, 1] * scale
+        out[:, 2] = points[:, 2] * scale
+        return out
 
     def surface_layer(self, points, depth):
         """Lumen, outer surface and the points' own axial end faces."""

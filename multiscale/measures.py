@@ -22,16 +22,54 @@ from .render import render_agent_stress, render_fe_stress, shared_range
 from .report import write_pvd, write_radii_csv, write_radii_plot
 
 
-def agent_virial(scene: dict, geometry: WallGeometry, history, mirrored, field, nlist=None) -> np.ndarray:
+def agent_virial(scene: dict, geometry: WallGeometry, history, mirrored, field, nlist=None,
+                 held=None) -> np.ndarray:
     """The real agents' virial stress (n_real,3,3) MPa in the mirrored tissue's state, with
     the volume per agent of analysis.stress_volume at the last step of ``history``. An agent
     on a symmetry plane is half inside the domain (a quarter on two planes): it counts so
     in the volume per agent (and, in `measure`, in the bin averages). ``nlist`` None builds
-    a list of its own (the drive's list is left as it is)."""
+    a list of its own (the drive's list is left as it is). ``held``: the (lumen, ends) masks
+    of the agents the final equilibration holds (`coupling.held_agents`); their
+    `boundary_virial` is added."""
     volume = None
     if scene["analysis"]["stress_volume"] == "tissue":
         volume = geometry.deformed_wall_volume(history) / float(symmetry.agent_share(mirrored).sum())
-    return ab_models.tissue_virial_stress(mirrored, field, volume=volume, nlist=nlist)[:mirrored.n_real]
+    sigma = ab_models.tissue_virial_stress(mirrored, field, volume=volume, nlist=nlist)
+    if held is not None:
+        forces = ab_models.tissue_forces(mirrored, field, nlist=nlist)
+        v = volume if volume is not None else 4.0 / 3.0 * np.pi * mirrored.radius ** 3
+        sigma += boundary_virial(geometry, history, mirrored.positions, forces, held, v)
+    return sigma[:mirrored.n_real]
+
+
+def boundary_virial(geometry: WallGeometry, history, positions: np.ndarray, forces: np.ndarray, held,
+                    volume) -> np.ndarray:
+    """The stress (M,3,3) MPa that the pair virial leaves out at the held boundaries.
+
+    A held agent i carries the reaction f_i = -(force of the tissue on it) (N) in its held
+    components: the load the FE's lumen pressure (and the fixed ends) put on the wall. The
+    pair virial of eq. 4 counts that load at the agent's centre x_i; the wall's stress
+    integral is that of the loads where they act, on the surface: sum_i V sigma_i =
+    sum_i x_s,i (x) f_i, with x_s,i the point of the deformed lumen surface (end plane) at the
+    agent (`WallGeometry.lumen_offset`; for an end agent the end plane x = x_min or x_max). So
+    each held agent gets sym((x_s,i - x_i) (x) f_i) / V_i, and the binned radial stress next to
+    the lumen (axial stress next to the ends) is the wall's, not half of it. positions,
+    forces (M,3); held = (lumen, ends) (M,) bool masks; volume: mm^3, scalar or (M,)."""
+    lumen, ends = (np.asarray(m, bool) for m in held)
+    f = np.zeros_like(forces)
+    f[lumen] = -forces[lumen]
+    lever = np.zeros_like(positions)
+    lever[lumen] = geometry.lumen_offset(positions[lumen], history)
+    end_only = ends & ~lumen
+    deformed_x = history.nodes[:, 0] + history.displacement[-1][:, 0]
+    x0, x1 = float(deformed_x.min()), float(deformed_x.max())
+    x = positions[end_only, 0]
+    f[end_only, 0] = -forces[end_only, 0]
+    lever[end_only, 0] = np.where(x < 0.5 * (x0 + x1), x0, x1) - x
+    outer = lever[:, :, None] * f[:, None, :]
+    v = np.asarray(volume, float)
+    v = v[:, None, None] if v.ndim else v
+    return 0.5 * (outer + outer.transpose(0, 2, 1)) / v
 
 
 def history_until(history, step: int):

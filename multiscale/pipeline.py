@@ -477,6 +477,18 @@ def _checkpoint_kill_point(path: Path) -> None:
     resume.kill_point("equilibrate" if path.name == "equilibrate.h5" else "drive_step")
 
 
+def held_boundary(scene: dict, geometry: WallGeometry, history, driven: Driven):
+    """With analysis.boundary_virial: the (lumen, ends) masks of the agents the drive's
+    final equilibration held (`coupling.held_agents`, the drive's lumen depth), whose
+    reactions `measures.boundary_virial` puts on the surfaces; else None."""
+    if not scene["analysis"]["boundary_virial"]:
+        return None
+    t = driven.tissue
+    return coupling.held_agents(t, history, geometry.near_lumen, driven.report.lumen_depth_mm,
+                                2.0 * float(np.max(t.radius)),
+                                scene["loading"]["ends"] == "fixed" and not scene["coupling"]["mirror_ends"])
+
+
 def measure(scene: dict, geometry: WallGeometry, history, driven: Driven, t0: float,
             analysis: bool) -> Measured:
     """The AB surface radii against the FE ones at the same material points and, with
@@ -494,7 +506,8 @@ def measure(scene: dict, geometry: WallGeometry, history, driven: Driven, t0: fl
         return Measured(tissue=real, radii=radii, ab_wall_s=ab_wall_s, interfaces=interfaces)
     ta = time.perf_counter()
     share = symmetry.agent_share(mirrored)
-    virial = agent_virial(scene, geometry, history, mirrored, driven.field, driven.nlist)
+    virial = agent_virial(scene, geometry, history, mirrored, driven.field, driven.nlist,
+                          held_boundary(scene, geometry, history, driven))
     ab_cyl = cylindrical_components(real.positions, virial)
     deformed_nodes = history.nodes + history.displacement[-1]
     r_nodes = np.hypot(deformed_nodes[:, 1], deformed_nodes[:, 2])

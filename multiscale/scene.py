@@ -173,14 +173,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                   "term (ab_models.volumetric) used with coefficients_mpa; a calibration "
                                   "carries its own K (media_paper_bonds: 1.0), so set it only with "
                                   "calibration = \"\". 0: the paper's pair model.", _nonneg, ">= 0"),
-        "calibration": Key("media_paper_bonds", str, "-", "Agent bond calibration: shipped name "
-                           "(ab_models/data/NAME.json) or a JSON from `multiscale calibrate agents`; "
-                           "empty uses coefficients_mpa and volume_modulus_mpa. Shipped: "
-                           "media_paper_bonds (with the volumetric term, K = 1 MPa), "
-                           "media_paper_bonds_pair (pair forces only), media_paper_bonds_tension "
-                           "(bond_compression 'none'). 'auto' / 'auto_monotone': a multi-test "
-                           "calibration made for this scene's agents (c_k >= 0 / bond force "
-                           "monotone), cached by its parameters (docs/ab_models.md)."),
+        "calibration": Key("auto", str, "-", "Agent bond calibration. 'auto' / 'auto_monotone': "
+                           "a multi-test calibration made for this scene's agents (c_k >= 0 / bond "
+                           "force monotone; K chosen from 1, 3, 10 MPa), cached by its parameters "
+                           "(docs/ab_models.md); or a shipped name (ab_models/data/NAME.json) or a "
+                           "JSON from `multiscale calibrate agents`; empty uses coefficients_mpa and "
+                           "volume_modulus_mpa. Shipped: media_paper_bonds (plane strain at 0.015 mm, "
+                           "K = 1 MPa), media_paper_bonds_pair (pair forces only), "
+                           "media_paper_bonds_tension (bond_compression 'none')."),
         "layers": Key([], list, "-", "Per-layer bond sets, one per geometry.layers table (same "
                       "names, same order; needed when agents run), as [[agents.layers]] tables: name, "
                       "calibration or coefficients_mpa (six numbers >= 0), volume_modulus_mpa. Empty: "
@@ -227,6 +227,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                              "volume-consistent) or 'sphere' (paper eq. 4).", *_VOLUME),
         "min_bin_count": Key(1, int, "-", "Bins with fewer points in either model are left out "
                              "of the comparison.", *_int_range(1, 10**6)),
+        "boundary_virial": Key(True, bool, "-", "Add to each held lumen (end) agent the stress of "
+                               "its reaction acting on the lumen surface (end plane) rather than at "
+                               "its centre (docs/design.md); false: the pair virial alone."),
     },
     "output": {
         "items": Key(list(OUTPUT_ITEMS[:3]) + ["agents_vtp", "bins", "table", "heatmaps", "radii", "renders",

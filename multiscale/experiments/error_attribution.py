@@ -49,16 +49,16 @@ RESULTS = Path(__file__).resolve().parents[2] / "results"
 PROFILE_BIN_FRACTION = 0.5
 
 
-def binned(scene, geometry, history, tissue, field, nlist, positions):
+def binned(scene, geometry, history, tissue, field, nlist, positions, held=None):
     """(FE bin means (X,R,3), AB bin means, mask of shared bins, compare_bins dict, radial
     profile on the finer bins) of the virial stress of the real agents with the (mirrored)
-    tissue at ``positions``."""
+    tissue at ``positions`` (as a run measures it: `measures.agent_virial`, with the
+    boundary term of the ``held`` agents)."""
     saved = tissue.positions.copy()
     tissue.positions[...] = positions
     tissue.invalidate()
     share = symmetry.agent_share(tissue)
-    volume = geometry.deformed_wall_volume(history) / float(share.sum())
-    virial = ab_models.tissue_virial_stress(tissue, field, volume=volume)[:tissue.n_real]
+    virial = measures.agent_virial(scene, geometry, history, tissue, field, None, held)[:tissue.n_real]
     real = positions[:tissue.n_real]
     ab_cyl = cylindrical_components(real, virial)
     nodes = history.nodes + history.displacement[-1]
@@ -100,15 +100,17 @@ def run_case(scene, history, progress=False):
     driven = pipeline.drive(scene, geometry, history, bonded, operator, progress)
     t = driven.tissue
     ab_s = time.perf_counter() - t0
+    held = pipeline.held_boundary(scene, geometry, history, driven)
     fe_mean, ab_mean, mask, stress, profile = binned(scene, geometry, history, t, driven.field, driven.nlist,
-                                                     t.positions)
+                                                     t.positions, held)
     affine = t.positions.copy()
     n = t.n_real
     affine[:n] = t.reference[:n] + operator.apply(history.displacement[-1])
     if t.images is not None and len(affine) > n:
         im = t.images
         affine[n:] = im.sign * affine[im.src] + im.offset
-    _, _, _, stress_aff, profile_aff = binned(scene, geometry, history, t, driven.field, driven.nlist, affine)
+    _, _, _, stress_aff, profile_aff = binned(scene, geometry, history, t, driven.field, driven.nlist, affine,
+                                              held)
     dev = np.linalg.norm(t.positions[:n] - affine[:n], axis=1) / scene["agents"]["radius_mm"]
     real = symmetry.real_agents(t)
     radii = measures.surface_radii(scene, geometry, history, real, operator)
