@@ -104,10 +104,10 @@ def test_material_layers_are_tables_with_known_keys(tmp_path):
 def test_bond_calibration_must_match_compression_mode():
     """The shipped bond calibrations record their bond_compression; a scene that uses the
     other mode gets a SceneError naming both, not silently mismatched coefficients."""
-    odd = load_scene("default")
+    odd = load_scene("default", ["agents.calibration=media_paper_bonds"])
     assert odd["agents"]["bond_compression"] == "odd"
     assert bond_coefficients(odd).shape == (6,)
-    tension = load_scene("default", ["agents.bond_compression=none"])
+    tension = load_scene("default", ["agents.bond_compression=none", "agents.calibration=media_paper_bonds"])
     with pytest.raises(SceneError, match="bond_compression"):
         bond_coefficients(tension)
     ok = load_scene("default", ["agents.bond_compression=none", "agents.calibration=media_paper_bonds_tension"])
