@@ -41,18 +41,21 @@ from ab_models.reference import bond_force_np, hertz_force_np
 #: stops LAMMPS ("Bond length < table inner cutoff")
 BOND_STRAIN_LO = -0.6
 BOND_STRAIN_HI = 1.0
-#: pair tables start at PAIR_INNER x contact distance (closer pairs stop LAMMPS)
+#: pair tables start at PAIR_INNER x contact distance by default (closer pairs stop LAMMPS;
+#: ``Classing.pair_inner``)
 PAIR_INNER = 0.3
 FORMAT = "ab_lammps.system"
 
 
 @dataclass
 class Classing:
-    """How the tissue was classed: max classes per quantity, table points."""
+    """How the tissue was classed: max classes per quantity, table points, and where the
+    pair tables start (x the contact distance; seeded tissues hold closer pairs)."""
     radius_classes: int = 16
     rest_classes: int = 64
     pair_points: int = 20001
     bond_points: int = 16001
+    pair_inner: float = PAIR_INNER
 
 
 def classes(values, k, rtol=1e-9):
@@ -88,6 +91,8 @@ def _check(tissue, field, classing):
                            f"got {classing.bond_points}")
     if classing.pair_points < 101 or classing.radius_classes < 1 or classing.rest_classes < 1:
         raise ABInputError("ab_lammps: pair_points >= 101 and radius_classes, rest_classes >= 1 required")
+    if not 0.0 < classing.pair_inner < 1.0:
+        raise ABInputError(f"ab_lammps: pair_inner must be in (0, 1) x the contact distance, got {classing.pair_inner!r}")
 
 
 def bond_classes(tissue, field, classing):
@@ -130,9 +135,9 @@ def hertz_energy(d, r1, r2, b, n=48):
     return 0.5 * umax[:, 0] * np.sum(w[None, :] * f * 2.0 * u, axis=1)
 
 
-def pair_table_grid(s, n):
-    """Distances (n,) mm of a pair table: evenly spaced in r^2 from (PAIR_INNER s)^2 to s^2."""
-    return np.sqrt(np.linspace((PAIR_INNER * s) ** 2, s * s, n))
+def pair_table_grid(s, n, inner=PAIR_INNER):
+    """Distances (n,) mm of a pair table: evenly spaced in r^2 from (inner s)^2 to s^2."""
+    return np.sqrt(np.linspace((inner * s) ** 2, s * s, n))
 
 
 def bond_table_grid(rest, n):
@@ -157,7 +162,8 @@ def _write_table(fh, key, r, e, f, style):
 
 def prepare_system(tissue, field, out_dir, classing=None):
     """Write the LAMMPS system of ``tissue`` (an ab_models Tissue) under ``field`` into
-    ``out_dir`` (created): ``system.data`` (atoms, bonds), ``pair.table``, ``bond.table``,
+    ``out_dir`` (created): ``system.data`` (atoms, bonds), ``tables/`` (one file per pair and
+    bond table),
     ``system.in`` (the style commands, run after ``special_bonds lj/coul 1.0 1.0 1.0`` and
     read_data), ``agents.h5`` (mobile (M,3)
     bool, radius (M,) mm) and ``system.json`` (counts, classes, characteristic force N,
@@ -184,29 +190,36 @@ def prepare_system(tissue, field, out_dir, classing=None):
         if len(pairs):
             fh.write("\nBonds\n\n")
             fh.writelines(f"{k + 1} {btype[k] + 1} {pairs[k, 0] + 1} {pairs[k, 1] + 1}\n" for k in range(len(pairs)))
+    # one file per table: LAMMPS reads a table's file from its start for every pair_coeff /
+    # bond_coeff, so one file of K tables would be read K times
+    os.makedirs(os.path.join(out_dir, "tables"), exist_ok=True)
     cmds = [f"pair_style table linear {classing.pair_points}"]
-    with open(os.path.join(out_dir, "pair.table"), "w") as fh:
-        fh.write(f"# {FORMAT}: Hertz repulsion (paper eq. 1), B = {field.B!r} MPa, per radius class pair\n")
-        for a in range(nt):
-            for b in range(a, nt):
-                s = rclass[a] + rclass[b]
-                r = pair_table_grid(s, classing.pair_points)
-                f = hertz_force_np(r, rclass[a], rclass[b], field.B)
-                f[-1] = 0.0
-                e = hertz_energy(r, rclass[a], rclass[b], field.B)
+    for a in range(nt):
+        for b in range(a, nt):
+            s = rclass[a] + rclass[b]
+            r = pair_table_grid(s, classing.pair_points, classing.pair_inner)
+            f = hertz_force_np(r, rclass[a], rclass[b], field.B)
+            f[-1] = 0.0
+            e = hertz_energy(r, rclass[a], rclass[b], field.B)
+            name = f"tables/hertz_{a + 1}_{b + 1}.table"
+            with open(os.path.join(out_dir, name), "w") as fh:
+                fh.write(f"# {FORMAT}: Hertz repulsion (paper eq. 1), B = {field.B!r} MPa, radius classes "
+                         f"{a + 1} {b + 1}\n")
                 _write_table(fh, f"HERTZ_{a + 1}_{b + 1}", r, e, f,
                              f"N {classing.pair_points} RSQ {r[0]:.17g} {r[-1]:.17g}")
-                cmds.append(f"pair_coeff {a + 1} {b + 1} pair.table HERTZ_{a + 1}_{b + 1} {s:.17g}")
+            cmds.append(f"pair_coeff {a + 1} {b + 1} {name} HERTZ_{a + 1}_{b + 1} {s:.17g}")
     cmds.append(f"bond_style table linear {classing.bond_points}" if nb else "bond_style zero\nbond_coeff *")
-    with open(os.path.join(out_dir, "bond.table"), "w") as fh:
-        fh.write(f"# {FORMAT}: polynomial bonds (paper eq. 2), compression {field.bond_compression!r}, per bond type\n")
-        for t in range(nb):
-            r = bond_table_grid(rest_of[t], classing.bond_points)
-            c = coef[row_of[t]]
-            f = -bond_force_np(r, rest_of[t], 0.5 * s_of[t], 0.5 * s_of[t], c, field.compress)
-            e = bond_energy(r, rest_of[t], s_of[t], c, field.compress)
+    for t in range(nb):
+        r = bond_table_grid(rest_of[t], classing.bond_points)
+        c = coef[row_of[t]]
+        f = -bond_force_np(r, rest_of[t], 0.5 * s_of[t], 0.5 * s_of[t], c, field.compress)
+        e = bond_energy(r, rest_of[t], s_of[t], c, field.compress)
+        name = f"tables/bond_{t + 1}.table"
+        with open(os.path.join(out_dir, name), "w") as fh:
+            fh.write(f"# {FORMAT}: polynomial bond (paper eq. 2), compression {field.bond_compression!r}, "
+                     f"bond type {t + 1}\n")
             _write_table(fh, f"BOND_{t + 1}", r, e, f, f"N {classing.bond_points}")
-            cmds.append(f"bond_coeff {t + 1} bond.table BOND_{t + 1}")
+        cmds.append(f"bond_coeff {t + 1} {name} BOND_{t + 1}")
     blen = np.linalg.norm(p[pairs[:, 1]] - p[pairs[:, 0]], axis=1) if len(pairs) else np.zeros(1)
     skin = float(tissue.radius.min())
     ghost = max(2.0 * float(rclass.max()), 1.25 * float(blen.max())) + skin

@@ -23,10 +23,11 @@ def lammps_venv():
 
 
 def run_worker(system_dir, task, out, ranks=1, timeout=3600, **options):
-    """Run ``task`` ("forces", "minimize" or "drive") of the worker on the system in ``system_dir``
+    """Run ``task`` ("forces", "minimize", "drive" or "history") of the worker on the system in ``system_dir``
     (``prepare.prepare_system``) on ``ranks`` MPI ranks; options: ftol (N), maxiter, dmax
-    (mm), dt, threads, increment (an HDF5 file with /increment (M,3) mm, ``write_increment``)
-    and substeps for "drive" (see ``ab_lammps.worker``). Returns (arrays dict, attrs dict) of the
+    (mm), dt, threads, increment (an HDF5 file with /increment (M,3) mm, ``write_increment``,
+    for "drive"; ``write_history`` for "history"), substeps, relax_iterations, relax_ftol (N)
+    (see ``ab_lammps.worker``). Returns (arrays dict, attrs dict) of the
     result file ``out``. ABInputError if .venv-lammps is missing; NumericalError with the
     worker's last error lines if LAMMPS fails (e.g. a bond stretched beyond its table)."""
     venv = lammps_venv()
@@ -34,7 +35,8 @@ def run_worker(system_dir, task, out, ranks=1, timeout=3600, **options):
         raise ABInputError("ab_lammps: no LAMMPS venv (.venv-lammps or $AB_LAMMPS_VENV); run make setup-lammps")
     if int(ranks) < 1:
         raise ABInputError(f"ab_lammps: ranks must be >= 1, got {ranks!r}")
-    env = dict(os.environ)
+    # the caller may run under Open MPI (mpi4py, dolfinx): its launcher's variables must not reach MPICH
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_", "PMI_", "PRTE_"))}
     lib = os.path.join(venv, "lib")
     env["LD_LIBRARY_PATH"] = lib + (":" + env["LD_LIBRARY_PATH"] if env.get("LD_LIBRARY_PATH") else "")
     env["PYTHONPATH"] = ROOT
@@ -71,6 +73,25 @@ def write_increment(path, increment):
         raise ABInputError(f"ab_lammps: increment must be finite (M,3) mm, got shape {inc.shape}")
     with h5py.File(path, "w") as f:
         f.create_dataset("increment", data=inc)
+    return path
+
+
+def write_history(path, increments, fixed, fixed_values, mobile_final):
+    """Write the input of task "history": the per-load-step increments (S-1,M,3) mm, the
+    components set after the drive (fixed (M,3) bool, at fixed_values (M,3) mm) and the
+    mobility of the final equilibration (mobile_final (M,3) bool), agent order."""
+    inc = np.ascontiguousarray(increments, np.float64)
+    m = inc.shape[1] if inc.ndim == 3 else -1
+    if inc.ndim != 3 or inc.shape[2] != 3 or not np.all(np.isfinite(inc)):
+        raise ABInputError(f"ab_lammps: increments must be finite (S-1,M,3) mm, got shape {inc.shape}")
+    for name, a in (("fixed", fixed), ("fixed_values", fixed_values), ("mobile_final", mobile_final)):
+        if np.shape(a) != (m, 3):
+            raise ABInputError(f"ab_lammps: {name} must be ({m},3), got shape {np.shape(a)}")
+    with h5py.File(path, "w") as f:
+        f.create_dataset("increments", data=inc)
+        f.create_dataset("fixed", data=np.asarray(fixed, bool))
+        f.create_dataset("fixed_values", data=np.where(fixed, fixed_values, 0.0).astype(np.float64))
+        f.create_dataset("mobile_final", data=np.asarray(mobile_final, bool))
     return path
 
 

@@ -2,7 +2,7 @@
 python; imports only numpy, h5py and the lammps wheel).
 
     python -m ab_lammps.worker SYSTEM_DIR TASK OUT.h5 [--ftol N] [--maxiter K] [--dmax MM] [--dt T]
-                               [--increment INC.h5 --substeps S]
+                               [--increment INC.h5 --substeps S] [--relax_iterations K]
 
 Every rank builds the system written by ``ab_lammps.prepare`` (read_data, then the style
 commands of system.in) and runs the task:
@@ -20,7 +20,13 @@ commands of system.in) and runs the task:
   prescribed increment (/increment (M,3) mm of INC.h5; ``fix property/atom d_dux d_duy
   d_duz``, atom variables and ``displace_atoms all move v_dux v_duy v_duz``; ``fix move``
   is not applied during minimisation), then FIRE as in ``minimize``; writes as
-  ``minimize`` (iterations summed over the substeps).
+  ``minimize`` (iterations summed over the substeps);
+* ``history``: the whole agent drive of the pipeline in one process group (``history``):
+  every FE load step's increment of /increments (S-1,M,3) mm of INC.h5 in S sub-steps,
+  each followed by ``--relax_iterations`` FIRE iterations; then the lumen (and end)
+  components /fixed at /fixed_values, the mobility /mobile_final, FIRE to ftol within
+  maxiter and the pairs as in ``forces``; writes /step_positions (S-1,M,3) mm (after each
+  load step), /positions, /forces (masked), per-step iterations and the final ones.
 
 Results are in the project's agent order (atom id - 1), written by rank 0.
 """
@@ -51,21 +57,104 @@ def build(lmp, system_dir, mobile):
     lmp.commands_list(["units lj", "atom_style bond", "atom_modify map array", "boundary m m m",
                        "special_bonds lj/coul 1.0 1.0 1.0", "read_data system.data", "include system.in",
                        "thermo_modify norm no"])
-    code = (~mobile).astype(np.int64) @ np.array([1, 2, 4])
     lmp.command("fix mobility all property/atom i_mob ghost no")
+    return set_mobility(lmp, mobile)
+
+
+def hold(lmp, present, tag=""):
+    """``fix setforce`` zeroing the immobile components of each mobility group (i_mob codes
+    ``present``); ``tag`` tells the names of a later set (``release`` removes a set)."""
+    for c in present:
+        comps = " ".join("0.0" if c >> a & 1 else "NULL" for a in range(3))
+        lmp.commands_list([f"variable is{tag}{c} atom \"i_mob == {c}\"", f"group held{tag}{c} variable is{tag}{c}",
+                           f"fix hold{tag}{c} held{tag}{c} setforce {comps}"])
+
+
+def release(lmp, present, tag=""):
+    """Remove the ``fix setforce`` set made by ``hold(lmp, present, tag)``."""
+    for c in present:
+        lmp.commands_list([f"unfix hold{tag}{c}", f"group held{tag}{c} delete"])
+
+
+def set_mobility(lmp, mobile):
+    """Write the mobility codes of ``mobile`` (M,3) bool, agent order, into i_mob on every
+    rank; returns the codes present (those with an immobile axis)."""
+    code = (~np.asarray(mobile, bool)).astype(np.int64) @ np.array([1, 2, 4])
     nlocal = lmp.extract_setting("nlocal")
     ids = lmp.numpy.extract_atom("id")[:nlocal]
     lmp.numpy.extract_atom("i_mob")[:nlocal] = code[ids - 1]
-    present = [int(c) for c in np.unique(code) if c]
-    return present
+    return [int(c) for c in np.unique(code) if c]
 
 
-def hold(lmp, present):
-    """``fix setforce`` zeroing the immobile components of each mobility group."""
-    for c in present:
-        comps = " ".join("0.0" if c >> a & 1 else "NULL" for a in range(3))
-        lmp.commands_list([f"variable is{c} atom \"i_mob == {c}\"", f"group held{c} variable is{c}",
-                           f"fix hold{c} held{c} setforce {comps}"])
+def displace(lmp, inc, fraction):
+    """Move every local atom by ``fraction`` x its row of ``inc`` (M,3) mm (agent order) with
+    ``displace_atoms`` (atom variables v_dux ... of ``fix increment``, set by atom id)."""
+    nlocal = lmp.extract_setting("nlocal")  # the local order changes with every rebuild
+    ids = lmp.numpy.extract_atom("id")[:nlocal] - 1
+    for k, name in enumerate(("d_dux", "d_duy", "d_duz")):
+        lmp.numpy.extract_atom(name)[:nlocal] = inc[ids, k] * fraction
+    lmp.command("displace_atoms all move v_dux v_duy v_duz units box")
+
+
+def minimize(lmp, ftol, maxiter):
+    """FIRE (the min_style set up in ``main``) to max_i |F_i| < ftol N or ``maxiter``
+    iterations (ftol 0: exactly maxiter); returns the iterations done."""
+    if maxiter < 1:
+        return 0
+    lmp.commands_list(["reset_timestep 0", f"minimize 0.0 {ftol!r} {int(maxiter)} {10 * int(maxiter)}"])
+    return int(lmp.get_thermo("step"))
+
+
+def masked_forces(lmp, natoms, mobile):
+    """Forces (M,3) N in agent order with the immobile components zeroed, and max_i |F_i|."""
+    f = _by_id(lmp, "f", 3, natoms)
+    f[~mobile] = 0.0
+    return f, float(np.sqrt((f * f).sum(axis=1)).max(initial=0.0))
+
+
+def history(lmp, natoms, present, mobile, path, a):
+    """Task ``history``: drive through every load step of ``path`` (HDF5: /increments
+    (S-1,M,3) mm; per step ``a.substeps`` sub-steps, each a displacement by its share then
+    up to ``a.relax_iterations`` FIRE iterations, stopping at ``a.relax_ftol`` N), then put
+    the components /fixed (M,3) bool at /fixed_values (M,3) mm, hold /mobile_final (M,3)
+    bool, equilibrate by FIRE to ``a.ftol`` within ``a.maxiter`` and evaluate the forces
+    and pairs (``write_pair_forces``). Returns (arrays, attrs) for the result file."""
+    with h5py.File(path, "r") as f:
+        incs, fixed = f["increments"], f["fixed"][()]
+        values, mobile_final = f["fixed_values"][()], f["mobile_final"][()]
+        n_steps = incs.shape[0]
+        steps = np.empty((n_steps, natoms, 3)) if lmp.extract_setting("world_rank") == 0 else None
+        iterations = []
+        t_steps = []
+        for s in range(n_steps):
+            t0 = time.perf_counter()
+            inc = incs[s]
+            it = 0
+            for _ in range(a.substeps):
+                displace(lmp, inc, 1.0 / a.substeps)
+                it += minimize(lmp, a.relax_ftol, a.relax_iterations)
+            iterations.append(it)
+            x = _by_id(lmp, "x", 3, natoms)
+            if steps is not None:
+                steps[s] = x
+            t_steps.append(time.perf_counter() - t0)
+    # the lumen (and end) components at their final FE positions, then the new mobility
+    nlocal = lmp.extract_setting("nlocal")
+    ids = lmp.numpy.extract_atom("id")[:nlocal] - 1
+    x = lmp.numpy.extract_atom("x")
+    for k in range(3):
+        sel = fixed[ids, k]
+        x[:nlocal, k][sel] = values[ids[sel], k]
+    release(lmp, present)
+    present = set_mobility(lmp, mobile_final)
+    hold(lmp, present, tag="f")
+    t0 = time.perf_counter()
+    final = minimize(lmp, a.ftol, a.maxiter)
+    res = {"step_positions": steps, "positions": _by_id(lmp, "x", 3, natoms)}
+    res["forces"], fmax = masked_forces(lmp, natoms, mobile_final)
+    attrs = dict(step_iterations=np.array(iterations, np.int64), step_wall_s=np.array(t_steps),
+                 iterations=final, max_force_n=fmax, equilibrate_wall_s=time.perf_counter() - t0)
+    return res, attrs
 
 
 def write_pair_forces(lmp, path):
@@ -92,15 +181,18 @@ def write_pair_forces(lmp, path):
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="ab_lammps.worker")
     ap.add_argument("system_dir")
-    ap.add_argument("task", choices=("forces", "minimize", "drive"))
+    ap.add_argument("task", choices=("forces", "minimize", "drive", "history"))
     ap.add_argument("out")
     ap.add_argument("--ftol", type=float, default=1e-6, help="N: stop FIRE when max_i |F_i| < ftol")
     ap.add_argument("--maxiter", type=int, default=20000)
     ap.add_argument("--dmax", type=float, default=1e-3, help="mm: largest move of an atom per FIRE iteration")
     ap.add_argument("--dt", type=float, default=None,
                     help="FIRE's initial time step (lj time units; default system.json's fire_dt0, as ab_models)")
-    ap.add_argument("--increment", help="HDF5 file with /increment (M,3) mm (task drive)")
+    ap.add_argument("--increment", help="HDF5 file with /increment (M,3) mm (task drive) or /increments "
+                    "(S-1,M,3) mm, /fixed, /fixed_values, /mobile_final (M,3) (task history)")
     ap.add_argument("--substeps", type=int, default=1)
+    ap.add_argument("--relax_iterations", type=int, default=10, help="FIRE iterations per sub-step (history)")
+    ap.add_argument("--relax_ftol", type=float, default=0.0, help="N: per-sub-step FIRE stop (history; 0: none)")
     ap.add_argument("--threads", type=int, default=1, help="OpenMP threads per rank (OPENMP package suffix)")
     a = ap.parse_args(argv)
     out = os.path.abspath(a.out)
@@ -108,6 +200,8 @@ def main(argv=None):
     if a.task == "drive":
         with h5py.File(os.path.abspath(a.increment), "r") as f:
             inc = f["increment"][()]
+    if a.increment:
+        a.increment = os.path.abspath(a.increment)
     os.chdir(a.system_dir)
     if a.dt is None:
         with open("system.json") as fh:
@@ -139,34 +233,32 @@ def main(argv=None):
         lmp.commands_list(["thermo_style custom step pe fmax fnorm", "thermo 1000", f"timestep {a.dt!r}",
                            "min_style fire", f"min_modify norm max dmax {a.dmax!r} tmax 10.0 tmin 0.01 delaystep 5 "
                            "dtgrow 1.1 dtshrink 0.5 alpha0 0.1 alphashrink 0.99", "reset_timestep 0"])
-        minimize = f"minimize 0.0 {a.ftol!r} {a.maxiter} {10 * a.maxiter}"
         iterations = 0
-        if a.task == "minimize":
-            lmp.command(minimize)
-            iterations = int(lmp.get_thermo("step"))
-        else:
+        if a.task != "minimize":
             lmp.commands_list(["fix increment all property/atom d_dux d_duy d_duz ghost no",
                                "variable dux atom d_dux", "variable duy atom d_duy", "variable duz atom d_duz"])
+        if a.task == "minimize":
+            iterations = minimize(lmp, a.ftol, a.maxiter)
+        elif a.task == "drive":
             for _ in range(a.substeps):
-                nlocal = lmp.extract_setting("nlocal")  # the local order changes with every rebuild
-                ids = lmp.numpy.extract_atom("id")[:nlocal] - 1
-                for k, name in enumerate(("d_dux", "d_duy", "d_duz")):
-                    lmp.numpy.extract_atom(name)[:nlocal] = inc[ids, k] / a.substeps
-                lmp.commands_list(["displace_atoms all move v_dux v_duy v_duz units box", "reset_timestep 0",
-                                   minimize])
-                iterations += int(lmp.get_thermo("step"))
-        attrs["iterations"] = iterations
-        res["positions"] = _by_id(lmp, "x", 3, natoms)
-        f = _by_id(lmp, "f", 3, natoms)
-        f[~mobile] = 0.0
-        res["forces"] = f
-        attrs["max_force_n"] = float(np.sqrt((f * f).sum(axis=1)).max())
+                displace(lmp, inc, 1.0 / a.substeps)
+                iterations += minimize(lmp, a.ftol, a.maxiter)
+        if a.task == "history":
+            r, more = history(lmp, natoms, present, mobile, a.increment, a)
+            res.update(r)
+            attrs.update(more)
+            write_pair_forces(lmp, f"{out}.rank{rank}")
+        else:
+            attrs["iterations"] = iterations
+            res["positions"] = _by_id(lmp, "x", 3, natoms)
+            res["forces"], attrs["max_force_n"] = masked_forces(lmp, natoms, mobile)
     attrs["wall_s"] = time.perf_counter() - t0
     attrs["peak_rss_mb_rank0"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     if rank == 0:
         with h5py.File(out, "w") as h:
             for k, v in res.items():
-                h.create_dataset(k, data=v)
+                if v is not None:
+                    h.create_dataset(k, data=v)
             for k, v in attrs.items():
                 h.attrs[k] = v
     lmp.close()

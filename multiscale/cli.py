@@ -57,6 +57,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--dry-run", action="store_true",
                      help="print what the scene will model (sizes, memory, time) and stop")
     run.add_argument("--no-progress", action="store_true", help="no progress bars")
+    run.add_argument("--lammps-ranks", type=int, metavar="K",
+                     help="MPI ranks of the LAMMPS agent stage (= --set agents.lammps_ranks=K)")
     cal = sub.add_parser("calibrate", help="fit material or bond coefficients", add_help=False,
                          usage="multiscale calibrate {fe,agents} [--help | OPTIONS]",
                          description="multiscale calibrate fe --help and multiscale calibrate agents "
@@ -102,6 +104,10 @@ def _resume(args) -> int:
 
 
 def _run(args) -> int:
+    if args.lammps_ranks is not None:
+        if args.resume is not None:
+            raise SceneError("--lammps-ranks: not with --resume (the killed run's agents.lammps_ranks is used)")
+        args.overrides.append(f"agents.lammps_ranks={args.lammps_ranks}")
     if args.resume is not None:
         return _resume(args)
     comm = MPI.COMM_WORLD

@@ -27,7 +27,7 @@ import numpy as np
 from ab_models import symmetry
 from mpi4py import MPI
 
-from . import __version__, checks, outdir, resume
+from . import __version__, checks, lammps_stage, outdir, resume
 from .atomic import atomic_path, write_json, write_text
 from .binning import LayerBins, bin_layers, compare_layers, layer_grids
 from .bond_parameters import layered_bond_parameters
@@ -186,6 +186,8 @@ def run_scene(scene: dict, stage: Path, comm=None, progress: bool = True, verdic
     comm = MPI.COMM_WORLD if comm is None else comm
     verdict = checks.Verdict() if verdict is None else verdict
     t_start = time.perf_counter()
+    if needs_agents(scene) and lammps_stage.uses_lammps(scene):
+        lammps_stage.check_scene(scene)  # before the FE runs
     if scene["coupling"]["fe_history"]:
         material, fe_block = imported_fe(scene, stage, comm)
         fe = FEResult(material=material, fe=fe_block, history_path=stage / "fe_history.h5")
@@ -242,7 +244,12 @@ def run_agents(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: 
     t0 = time.perf_counter()
     geometry = geometry_from_scene(scene, (history.nodes[:, 0].min(), history.nodes[:, 0].max()))
     planes = geometry.symmetry_planes(scene["coupling"]["mirror_ends"])
-    seeded = relax(scene, geometry, planes, history, seed(scene, geometry, planes, history), progress)
+    lammps, lammps_record = lammps_stage.uses_lammps(scene), {}
+    if lammps:  # agents.backend = "lammps": relax, drive, equilibrate and virial in LAMMPS
+        seeded, lammps_record["relax"] = lammps_stage.relax(scene, geometry, planes, history,
+                                                            seed(scene, geometry, planes, history), stage)
+    else:
+        seeded = relax(scene, geometry, planes, history, seed(scene, geometry, planes, history), progress)
     checks.check_convergence(stage_reports(seeded=seeded), verdict)  # each stage checked when done
     bonded = bond(scene, geometry, planes, seeded, progress, history)
     checks.check_convergence(stage_reports(bonded=bonded), verdict)
@@ -251,10 +258,15 @@ def run_agents(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: 
                             stage if "agents_series" in items else None,
                             stage / resume.STEP_RECORD if restartable else None)
     recorder(0, float(history.pressure_mpa[0]) * 1e3, bonded.tissue)  # the reference state
-    driven = drive(scene, geometry, history, bonded, operator, progress,
-                   stage / resume.CHECKPOINTS if restartable else None, on_step=recorder)
+    virial = None
+    if lammps:
+        driven, virial, lammps_record["drive"] = lammps_stage.drive(scene, geometry, history, bonded, operator,
+                                                                    stage, on_step=recorder)
+    else:
+        driven = drive(scene, geometry, history, bonded, operator, progress,
+                       stage / resume.CHECKPOINTS if restartable else None, on_step=recorder)
     checks.check_convergence(stage_reports(driven=driven), verdict)
-    measured = measure(scene, geometry, history, driven, t0, analysis=bool(items & ANALYSIS_ITEMS))
+    measured = measure(scene, geometry, history, driven, t0, analysis=bool(items & ANALYSIS_ITEMS), virial=virial)
     if items & ANALYSIS_ITEMS:
         checks.check_bins(measured.stress, verdict)
     resume.kill_point("write")
@@ -262,6 +274,10 @@ def run_agents(scene: dict, stage: Path, fe: FEResult, progress: bool, t_start: 
     step_outputs = write_step_outputs(scene, stage, items, history, measured, recorder)
     summary = assemble_summary(scene, fe, planes, seeded, bonded, driven, measured, write_s)
     summary["ab"]["radii_per_step"] = recorder.radii
+    summary["ab"]["backend"] = scene["agents"]["backend"]
+    if lammps:
+        summary["ab"]["lammps_ranks"] = scene["agents"]["lammps_ranks"]
+        summary["ab"]["lammps"] = lammps_record
     summary.update(step_outputs)
     return finish_summary(scene, stage, fe, summary, t_start, verdict)
 
@@ -478,13 +494,14 @@ def _checkpoint_kill_point(path: Path) -> None:
 
 
 def measure(scene: dict, geometry: WallGeometry, history, driven: Driven, t0: float,
-            analysis: bool) -> Measured:
+            analysis: bool, virial: np.ndarray | None = None) -> Measured:
     """The AB surface radii against the FE ones at the same material points and, with
     ``analysis``, the agents' virial stress binned beside the FE cell stresses, layer by
     layer: layer k's bins span its deformed radii (`coupling.layers`: the last step's mean
     interface radii; the lumen and outer edges are the deformed nodes' smallest and largest
     radius, as for the one-layer wall), FE cells are binned by their cell's layer and agents
-    by their own (`multiscale.binning.bin_layers`)."""
+    by their own (`multiscale.binning.bin_layers`). ``virial``: the real agents' virial
+    stress (n_real,3,3) MPa when computed elsewhere (`multiscale.lammps_stage.drive`)."""
     mirrored = driven.tissue  # real agents + images: forces and virial of the real agents include the image bonds
     real = symmetry.real_agents(mirrored)  # radii, bins, counts and files: the real agents only
     radii = surface_radii(scene, geometry, history, real, driven.operator)
@@ -494,7 +511,8 @@ def measure(scene: dict, geometry: WallGeometry, history, driven: Driven, t0: fl
         return Measured(tissue=real, radii=radii, ab_wall_s=ab_wall_s, interfaces=interfaces)
     ta = time.perf_counter()
     share = symmetry.agent_share(mirrored)
-    virial = agent_virial(scene, geometry, history, mirrored, driven.field, driven.nlist)
+    if virial is None:
+        virial = agent_virial(scene, geometry, history, mirrored, driven.field, driven.nlist)
     ab_cyl = cylindrical_components(real.positions, virial)
     deformed_nodes = history.nodes + history.displacement[-1]
     r_nodes = np.hypot(deformed_nodes[:, 1], deformed_nodes[:, 2])

@@ -80,6 +80,7 @@ _SEEDING = _choice("per_cell", "global")
 _COMPRESSION = _choice("none", "odd")
 _REST = _choice("contact", "initial")
 _VOLUME = _choice("tissue", "sphere")
+_BACKEND = _choice("numba", "lammps")
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "": {
@@ -193,6 +194,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                   "(closes per-cell gaps and overlaps; surface layer held)."),
         "seed_equilibrium_tol": Key(1e-2, float, "-", "Residual-force tolerance of that "
                                     "equilibration (x characteristic force).", _positive, "> 0"),
+        "backend": Key("numba", str, "-", "Engine of the agent stage (relax the seeded tissue, drive, "
+                       "equilibrate, virial stress): 'numba' (ab_models, one process) or 'lammps' "
+                       "(ab_lammps: LAMMPS under `mpiexec -n agents.lammps_ranks`, needs `make setup-lammps`; "
+                       "no symmetry planes or mirror ends, no volumetric term: docs/lammps.md).", *_BACKEND),
+        "lammps_ranks": Key(1, int, "-", "MPI ranks of the LAMMPS process group (agents.backend = "
+                            "'lammps'; `multiscale run --lammps-ranks K` sets it too).", *_int_range(1, 100000)),
     },
     "coupling": {
         "substeps": Key(4, int, "-", "Sub-steps of each FE load step while agents follow "
@@ -320,10 +327,24 @@ def _cross_checks(scene: dict) -> None:
     if scene["coupling"]["mirror_ends"] and scene["loading"]["ends"] != "fixed":
         raise SceneError(f"coupling.mirror_ends = true needs loading.ends = 'fixed' (got "
                          f"{scene['loading']['ends']!r}): only fixed end planes stay in place")
+    _backend_checks(scene)
     coeffs = scene["material"]["coefficients_mpa"]
     if coeffs and coeffs[0] <= 0:
         raise SceneError(f"material.coefficients_mpa: C10 = {coeffs[0]} must be > 0")
     _layer_checks(scene)
+
+
+def _backend_checks(scene: dict) -> None:
+    """What agents.backend = 'lammps' cannot do (SceneError naming the key); the volumetric
+    term, which needs the calibration resolved, is checked by `multiscale.lammps_stage`."""
+    if scene["agents"]["backend"] != "lammps":
+        return
+    if scene["geometry"]["sector"] != "full":
+        raise SceneError(f"geometry.sector = {scene['geometry']['sector']!r}: agents.backend = 'lammps' "
+                         "needs 'full' (no symmetry planes, mirror images are not supported in LAMMPS)")
+    if scene["coupling"]["mirror_ends"]:
+        raise SceneError("coupling.mirror_ends = true: agents.backend = 'lammps' needs false (mirror images "
+                         "across the end planes are not supported in LAMMPS)")
 
 
 def _is_number(v) -> bool:
