@@ -19,6 +19,8 @@ no volumetric term yet). Writes results/lammps_equality.{json,md}. Run:
 
     NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 nice -n 5 \\
         .venv/bin/python -m multiscale.experiments.lammps_equality [--scenes coarse] [--ends fixed free]
+    (then, for the default scene's same-tissue comparison added to the same files:
+     ... lammps_equality --scenes default --ends fixed --skip-pipeline --merge)
 """
 from __future__ import annotations
 
@@ -125,8 +127,9 @@ def same_tissue_runs(name: str, ends: str, ranks_list=(1, 2), overrides=()) -> d
 
 
 def compare(runs: dict) -> dict:
-    """numba vs lammps1, numba vs lammps2, lammps1 vs lammps2."""
-    pairs = [("numba", "lammps1"), ("numba", "lammps2"), ("lammps1", "lammps2")]
+    """numba vs lammps1, numba vs lammps2, lammps1 vs lammps2, numba vs numba_seed1 (the
+    Numba run with agents.seed = 1: the spread between two seedings)."""
+    pairs = [("numba", "lammps1"), ("numba", "lammps2"), ("lammps1", "lammps2"), ("numba", "numba_seed1")]
     res = {}
     for a, b in pairs:
         if a in runs and b in runs:
@@ -189,26 +192,29 @@ def _worst(result: dict, kind: str, pair_filter) -> tuple[float, float, float]:
 def reading(result: dict) -> str:
     """What the tables say, from their numbers."""
     def across(p):
-        return p.startswith("numba")
+        return p.startswith("numba") and "lammps" in p
 
     def ranks(p):
         return p == "lammps1_vs_lammps2"
     st, pl = _worst(result, "same_tissue", across), _worst(result, "pipeline", across)
     st_r, pl_r = _worst(result, "same_tissue", ranks), _worst(result, "pipeline", ranks)
+    seeds = _worst(result, "pipeline", lambda p: p == "numba_vs_numba_seed1")
     text = (f"From the same bonded tissue the backends agree: the largest bin difference is "
             f"{st[0]:.1e} of a component's largest bin stress, the largest per-bin relative difference "
             f"(bins above 10 % of it) {st[1]:.1e}, the radii within {st[2]:.1e} mm; the remainder is the "
             "equilibration tolerance (coupling.equilibrium_tol 1e-4: each backend stops at its own point "
             "below it) and the rest-length classes. 1 and 2 LAMMPS ranks agree to "
             f"{max(st_r[0], pl_r[0]):.1e} (stresses) and {max(st_r[2], pl_r[2]):.1e} mm (radii).")
-    if "pipeline" in next(iter(result["cases"].values()), {}):
+    if any("pipeline" in block for block in result["cases"].values()):
         text += (f" The whole runs differ more: up to {pl[0]:.1e} of a component's largest bin stress "
                  f"({pl[1]:.1e} per bin), radii {pl[2]:.1e} mm. Each backend relaxes the seeded points "
                  "(Hertz only, tolerance agents.seed_equilibrium_tol 1e-2) along its own FIRE path to a "
                  "different jammed packing; a few agents then fall outside the mesh differently and the "
                  "bond set (cutoff 1.5 (R_i + R_j)) differs, so the two runs model two samples of the "
-                 "tissue. The per-bin targets (0.5 %) hold for the backends' physics, not for two "
-                 "relaxations of the seeding; the bins' spread between the two is that of another seed.")
+                 f"tissue. For scale, two Numba runs seeded with agents.seed 0 and 1 differ by up to "
+                 f"{seeds[0]:.1e} ({seeds[1]:.1e} per bin), radii {seeds[2]:.1e} mm. The per-bin targets "
+                 "(0.5 %) hold for the backends' physics from one tissue, not for two relaxations of the "
+                 "seeding.")
     return text
 
 
@@ -218,17 +224,22 @@ def main(argv=None) -> int:
     ap.add_argument("--ends", nargs="+", default=["fixed", "free"])
     ap.add_argument("--ranks", nargs="+", type=int, default=[1, 2])
     ap.add_argument("--skip-pipeline", action="store_true")
+    ap.add_argument("--merge", action="store_true", help="keep the cases of an existing OUT.json (others "
+                    "than those run now) and add these")
     ap.add_argument("--out", default=str(ROOT / "results" / "lammps_equality"))
     a = ap.parse_args(argv)
     result = {"utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "host": platform.node(),
               "calibration": CALIBRATION, "cases": {}}
+    if a.merge and Path(a.out + ".json").is_file():
+        result["cases"] = json.loads(Path(a.out + ".json").read_text())["cases"]
     for name in a.scenes:
         for ends in a.ends:
             block = {}
             runs = same_tissue_runs(name, ends, a.ranks)
             block["same_tissue"] = {"runs": runs, "compare": compare(runs)}
             if not a.skip_pipeline:
-                runs = {"numba": pipeline_run(name, ends, "numba", 1)}
+                runs = {"numba": pipeline_run(name, ends, "numba", 1),
+                        "numba_seed1": pipeline_run(name, ends, "numba", 1, ["agents.seed=1"])}
                 for k in a.ranks:
                     runs[f"lammps{k}"] = pipeline_run(name, ends, "lammps", k)
                 block["pipeline"] = {"runs": runs, "compare": compare(runs)}
