@@ -22,8 +22,11 @@ the classes); else it is binned into K geometric classes (class value = the bin'
 geometric centre). ``classing_error`` measures the force error this commits against the
 exact per-pair forces.
 
-Not converted: the volumetric many-body term (ForceField.volume_modulus > 0) and mirror
-images (Tissue.images): ``prepare_system`` refuses both with ABInputError.
+The volumetric many-body term (ForceField.volume_modulus > 0, ``ab_models.volumetric``) is
+no LAMMPS style: its inputs (reference positions, bond CSR, K V per agent) go to agents.h5
+and the worker adds its forces by ``fix external`` (``worker.Volumetric``); the ghost
+cut-off then covers 2.5 x the longest bond. Not converted: mirror images (Tissue.images),
+refused with ABInputError.
 """
 import json
 import os
@@ -80,9 +83,6 @@ def classes(values, k, rtol=1e-9):
 def _check(tissue, field, classing):
     if not isinstance(field, ForceField):
         raise ABInputError(f"ab_lammps: expected an ab_models.ForceField, got {type(field).__name__}")
-    if field.volumetric:
-        raise ABInputError(f"ab_lammps: volume_modulus {field.volume_modulus:g} MPa: the volumetric term is not yet "
-                           "supported by the LAMMPS backend; use the numba backend or volume_modulus = 0")
     if tissue.images is not None:
         raise ABInputError("ab_lammps: tissues with mirror images (symmetry planes) are not supported by the LAMMPS "
                            "backend; build the full tissue or use the numba backend")
@@ -222,7 +222,9 @@ def prepare_system(tissue, field, out_dir, classing=None):
         cmds.append(f"bond_coeff {t + 1} {name} BOND_{t + 1}")
     blen = np.linalg.norm(p[pairs[:, 1]] - p[pairs[:, 0]], axis=1) if len(pairs) else np.zeros(1)
     skin = float(tissue.radius.min())
-    ghost = max(2.0 * float(rclass.max()), 1.25 * float(blen.max())) + skin
+    # the volumetric term (worker.Volumetric) needs the bonds of a bonded agent's neighbours
+    reach = (2.5 if field.volumetric else 1.25) * float(blen.max())
+    ghost = max(2.0 * float(rclass.max()), reach) + skin
     cmds += [f"neighbor {skin:.17g} bin", "neigh_modify every 1 delay 0 check yes",
              f"comm_modify cutoff {ghost:.17g}"]
     with open(os.path.join(out_dir, "system.in"), "w") as fh:
@@ -230,13 +232,20 @@ def prepare_system(tissue, field, out_dir, classing=None):
     with h5py.File(os.path.join(out_dir, "agents.h5"), "w") as f:
         f.create_dataset("mobile", data=np.asarray(tissue.mobile, bool))
         f.create_dataset("radius", data=np.asarray(tissue.radius, np.float64))
+        if field.volumetric:  # the volumetric term's inputs (worker.Volumetric), agent order
+            k = np.full(m, float(field.volume_modulus)) if field.layer_volume_moduli is None else \
+                np.asarray(field.layer_volume_moduli, np.float64)[tissue.layer]
+            f.create_dataset("reference", data=np.asarray(tissue.reference, np.float64))
+            f.create_dataset("bond_ptr", data=np.asarray(tissue.bond_ptr, np.int64))
+            f.create_dataset("bond_nbr", data=np.asarray(tissue.bond_nbr, np.int64))
+            f.create_dataset("kv", data=k * float(field.agent_volume))
         f.attrs["format"] = FORMAT
     meta = dict(format=FORMAT, n_atoms=m, n_bonds=int(len(pairs)), atom_types=nt, bond_types=int(nb),
                 radius_classes_mm=rclass.tolist(),
                 characteristic_force_n=float(characteristic_force(field, tissue.radius)),
                 fire_dt0=0.1 * float(time_unit(field, tissue.radius)), skin_mm=skin, ghost_cutoff_mm=ghost,
                 classing=asdict(classing), rest_length=field.rest_length,
-                bond_compression=field.bond_compression, B_mpa=field.B)
+                bond_compression=field.bond_compression, B_mpa=field.B, volumetric=bool(field.volumetric))
     with open(os.path.join(out_dir, "system.json"), "w") as fh:
         json.dump(meta, fh, indent=1)
     return meta

@@ -115,7 +115,9 @@ def virial_stress_eq4(out, positions, radius, volume):
     l_ij = R_i + (d_ij - R_i - R_j)/2 (exact for unequal radii, where compute stress/atom's
     d/2 is not): sigma_i = 1/V_i sum_j F_ij l_ij n n^T, from the pairs of a "forces" result
     ``out`` (``pair_forces``), its positions (M,3) mm, the agents' radii (M,) mm and the
-    agent volume in use (scalar or (M,) mm^3)."""
+    agent volume in use (scalar or (M,) mm^3). With the volumetric term, its virial
+    K V (J_i - 1) J_i (N mm, written by the worker per rank) is added on the diagonal, as
+    ab_models' ``tissue_virial_stress`` does."""
     ids, f = pair_forces(out)
     p = np.asarray(positions, np.float64)
     r = np.asarray(radius, np.float64)
@@ -127,4 +129,9 @@ def virial_stress_eq4(out, positions, radius, volume):
     out_s = np.zeros((p.shape[0], 3, 3))
     np.add.at(out_s, i, (f * (r[i] + gap))[:, None, None] * nn)
     np.add.at(out_s, j, (f * (r[j] + gap))[:, None, None] * nn)
+    for path in sorted(glob.glob(glob.escape(os.path.abspath(out)) + ".rank*")):
+        with h5py.File(path, "r") as h:
+            if "volumetric_diag" in h:
+                k = h["volumetric_ids"][()] - 1
+                out_s[k] += h["volumetric_diag"][()][:, None, None] * np.eye(3)
     return out_s / np.broadcast_to(np.asarray(volume, np.float64), r.shape)[:, None, None]

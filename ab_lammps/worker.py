@@ -58,7 +58,107 @@ def build(lmp, system_dir, mobile):
                        "special_bonds lj/coul 1.0 1.0 1.0", "read_data system.data", "include system.in",
                        "thermo_modify norm no"])
     lmp.command("fix mobility all property/atom i_mob ghost no")
+    with open("system.json") as fh:
+        volumetric = json.load(fh).get("volumetric", False)
+    if volumetric:  # before any fix setforce (``hold``): the held components are zeroed after it
+        with h5py.File("agents.h5", "r") as f:
+            lmp._ab_volumetric = Volumetric(lmp, f)  # kept alive: LAMMPS holds only the callback
     return set_mobility(lmp, mobile)
+
+
+#: ab_models.volumetric.SPAN_MIN (an agent whose bonds span 3D poorly carries no volumetric term)
+SPAN_MIN = 0.3
+
+
+class Volumetric:
+    """The volumetric many-body term (``ab_models.volumetric``, plain NumPy) as a ``fix
+    external`` (pf/callback; honoured by the minimisers too) on every rank: for the owned
+    atoms, f_i = sum_j (Q_i + Q_j) D_ij over i's bonds, with Q of every local atom (owned or
+    ghost) whose bonded partners are all local (the ghost cut-off covers 2.5 bond lengths),
+    from the global bond CSR and reference positions of agents.h5 mapped to local indices
+    by atom id. Energy (N mm): this rank's owned atoms' (K V / 2)(J_i - 1)^2."""
+
+    def __init__(self, lmp, h5):
+        self.lmp = lmp
+        self.ref = h5["reference"][()]
+        self.ptr = h5["bond_ptr"][()]
+        self.nbr = h5["bond_nbr"][()]
+        self.kv = h5["kv"][()]
+        self.g2l = np.full(len(self.ref), -1, np.int64)
+        lmp.command("fix volumetric all external pf/callback 1 1")
+        lmp.set_fix_external_callback("volumetric", self.callback, None)
+        lmp.command("fix_modify volumetric energy yes")
+
+    def terms(self, ids, x):
+        """Q (L,3,3) N/mm, ok (L,) bool and J (L,) of the local atoms (ids agent indices (L,),
+        x (L,3) mm); ok False: the atom has no term or a partner not on this rank."""
+        n = len(ids)
+        self.g2l[ids] = np.arange(n)
+        deg = self.ptr[ids + 1] - self.ptr[ids]
+        own = np.repeat(np.arange(n), deg)
+        start = np.repeat(self.ptr[ids] - np.cumsum(deg) + deg, deg)
+        partner = self.nbr[np.arange(len(own)) + start]
+        lj = self.g2l[partner]
+        complete = np.ones(n, bool)
+        complete[own[lj < 0]] = False
+        use = complete[own]
+        i, j, gj = own[use], lj[use], partner[use]
+        d = self.ref[gj] - self.ref[ids[i]]
+        r = x[j] - x[i]
+        a = np.zeros((n, 3, 3))
+        b = np.zeros((n, 3, 3))
+        np.add.at(a, i, r[:, :, None] * d[:, None, :])
+        np.add.at(b, i, d[:, :, None] * d[:, None, :])
+        trb = np.trace(b, axis1=1, axis2=2) / 3.0
+        ok = complete & (deg >= 3) & (np.linalg.det(b) > SPAN_MIN * trb ** 3)
+        q = np.zeros((n, 3, 3))
+        jac = np.ones(n)
+        if ok.any():
+            binv = np.linalg.inv(b[ok])
+            f = a[ok] @ binv
+            jac[ok] = np.linalg.det(f)
+            cof = jac[ok][:, None, None] * np.linalg.inv(f).transpose(0, 2, 1)
+            q[ok] = (self.kv[ids[ok]] * (jac[ok] - 1.0))[:, None, None] * cof @ binv
+        self.g2l[ids] = -1
+        return q, ok, complete, jac, own, partner
+
+    def pressure_terms(self):
+        """(agent indices (n,), K V (J_i - 1) J_i (n,) N mm) of this rank's owned atoms (0
+        without the term): the volumetric term's virial, added to the diagonal of eq. 4."""
+        lmp = self.lmp
+        nlocal = lmp.extract_setting("nlocal")
+        nall = nlocal + lmp.extract_setting("nghost")
+        ids = lmp.numpy.extract_atom("id", nelem=nall)[:nall].astype(np.int64) - 1
+        x = lmp.numpy.extract_atom("x", nelem=nall, dim=3)[:nall]
+        _, ok, _, jac, _, _ = self.terms(ids, x)
+        diag = np.where(ok, self.kv[ids] * (jac - 1.0) * jac, 0.0)
+        return ids[:nlocal], diag[:nlocal]
+
+    def callback(self, caller, step, nlocal, tag, x_owned, fext):
+        lmp = self.lmp
+        nall = nlocal + lmp.extract_setting("nghost")
+        ids = lmp.numpy.extract_atom("id", nelem=nall)[:nall].astype(np.int64) - 1
+        x = lmp.numpy.extract_atom("x", nelem=nall, dim=3)[:nall]
+        q, ok, complete, jac, own, partner = self.terms(ids, x)
+        if not complete[:nlocal].all():
+            raise RuntimeError("ab_lammps.worker: an owned atom's bonded partner is not on its rank; "
+                               "raise the ghost cut-off (comm_modify cutoff)")
+        self.g2l[ids] = np.arange(nall)
+        sel = own < nlocal
+        i, gj = own[sel], partner[sel]
+        j = self.g2l[gj]
+        self.g2l[ids] = -1
+        # an owned atom's partner j must carry its own complete Q: its bonds within 2 bond lengths of i
+        if not complete[j].all():
+            raise RuntimeError("ab_lammps.worker: a bonded partner's bonds reach beyond this rank's ghosts; "
+                               "raise the ghost cut-off (comm_modify cutoff)")
+        d = self.ref[gj] - self.ref[ids[i]]
+        f = np.zeros((nlocal, 3))
+        np.add.at(f, i, np.einsum("kab,kb->ka", q[i] + q[j], d))
+        fext[:nlocal] = f  # rows in local order, as ids[:nlocal] (and tag)
+        o = ok[:nlocal]
+        energy = float(np.sum(0.5 * self.kv[ids[:nlocal][o]] * (jac[:nlocal][o] - 1.0) ** 2))
+        lmp.fix_external_set_energy_global("volumetric", energy)
 
 
 def hold(lmp, present, tag=""):
@@ -160,7 +260,8 @@ def history(lmp, natoms, present, mobile, path, a):
 def write_pair_forces(lmp, path):
     """This rank's pairs (each pair and bond of the system is on exactly one rank): the
     Hertz pairs within their cut-off and the bonds, as atom ids (K,2) and scalar force
-    F (K,) N (> 0 attraction), into ``path`` (HDF5) for the exact eq. 4 virial."""
+    F (K,) N (> 0 attraction), into ``path`` (HDF5) for the exact eq. 4 virial; with the
+    volumetric term also its owned atoms' K V (J_i - 1) J_i (N mm, ``Volumetric.pressure_terms``)."""
     lmp.commands_list(["compute pid all property/local patom1 patom2", "compute pf all pair/local dist force",
                        "compute bid all property/local batom1 batom2", "compute bf all bond/local dist force"])
     lmp.command("run 0 post no")  # extract_compute evaluates the local computes at this step
@@ -176,6 +277,11 @@ def write_pair_forces(lmp, path):
             h.create_dataset(f"{name}_dist", data=v[:, 0])
             # pair/local and bond/local "force": the scalar pair force, LAMMPS's sign (> 0 repulsive)
             h.create_dataset(f"{name}_force", data=v[:, 1])
+        vol = getattr(lmp, "_ab_volumetric", None)
+        if vol is not None:
+            ids, diag = vol.pressure_terms()
+            h.create_dataset("volumetric_ids", data=ids + 1)
+            h.create_dataset("volumetric_diag", data=diag)
 
 
 def main(argv=None):

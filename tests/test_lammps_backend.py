@@ -137,12 +137,55 @@ def test_fire_equilibrium_matches(tmp_path):
         assert moved > 0.05 * R and dev < 1e-4 * R, (ranks, dev, moved, attrs["iterations"], rep.iterations)
 
 
-def test_refuses_volumetric(tmp_path):
-    """The volumetric many-body term has no LAMMPS mechanism yet: one-line ABInputError."""
-    t = fcc_tissue("contact")
-    field = ab.ForceField(COEF, volume_modulus=1.0, agent_volume=1e-5)
-    with pytest.raises(ab.ABInputError, match="volumetric term is not yet supported"):
-        prepare.prepare_system(t, field, tmp_path / "s")
+#: agent volume of the volumetric tests: the sphere of radius R (mm^3)
+V_AGENT = 4.0 / 3.0 * np.pi * R ** 3
+
+
+@pytest.mark.parametrize("make", [fcc_tissue, disc_tissue])
+def test_volumetric_forces(tmp_path, make):
+    """The volumetric many-body term (fix external, worker.Volumetric) on a strained tissue
+    (x 1.03, y 0.99, so J != 1): LAMMPS's total forces equal ab_models' within the tables'
+    interpolation, 1e-6 of the characteristic force, on 1 and 2 ranks; the term itself is
+    at least 0.05 of it (measured 0.10 fcc, 0.33 disc; error 6.6e-9 / 4.7e-8)."""
+    t = make("contact")
+    t.positions[:] = t.positions * np.array([1.03, 0.99, 1.0])
+    pair = ab.ForceField(COEF, B=0.2, rest_length="contact", bond_compression="odd")
+    field = ab.ForceField(COEF, B=0.2, rest_length="contact", bond_compression="odd", volume_modulus=1.0,
+                          agent_volume=V_AGENT)
+    ref = ab.tissue_forces(t, field)
+    fchar = ab.characteristic_force(field, t.radius)
+    assert np.abs(ref - ab.tissue_forces(t, pair)).max() > 0.05 * fchar
+    out = {}
+    for ranks in (1, 2):
+        res, meta = lammps_forces(t, field, tmp_path, ranks)
+        err = np.linalg.norm(res["forces"] - ref, axis=1).max() / fchar
+        assert err < TABLE_TOL, (ranks, err)
+        out[ranks] = res["forces"]
+    assert np.abs(out[1] - out[2]).max() < 1e-12 * fchar
+
+
+def test_volumetric_fire_equilibrium(tmp_path):
+    """FIRE honours the volumetric term (fix external in minimisation): the fcc tissue with
+    x ends held and stretched 3 % along x relaxes to ab_models.equilibrate's equilibrium
+    within 1e-4 R, on 1 and 2 ranks."""
+    t = fcc_tissue("initial")
+    x = t.positions[:, 0]
+    t.mobile[(x < x.min() + R) | (x > x.max() - R)] = False
+    t.positions[:, 0] *= 1.03
+    field = ab.ForceField(COEF, rest_length="initial", bond_compression="odd", volume_modulus=1.0,
+                          agent_volume=V_AGENT)
+    fchar = ab.characteristic_force(field, t.radius)
+    start = t.positions.copy()
+    prepare.prepare_system(t, field, tmp_path / "system")
+    rep = ab.equilibrate(t, field, tol=1e-7, max_iterations=50000)
+    assert rep.converged
+    for ranks in (1, 2):
+        res, attrs = runner.run_worker(tmp_path / "system", "minimize", tmp_path / f"min{ranks}.h5", ranks=ranks,
+                                       ftol=1e-7 * fchar, dmax=0.05 * R, maxiter=50000)
+        assert attrs["max_force_n"] < 1e-7 * fchar * 1.0001, attrs
+        dev = np.linalg.norm(res["positions"] - t.positions, axis=1).max()
+        moved = np.linalg.norm(t.positions - start, axis=1).max()
+        assert moved > 0.05 * R and dev < 1e-4 * R, (ranks, dev, moved, attrs["iterations"], rep.iterations)
 
 
 def test_drive_step_then_equilibrium(tmp_path):
@@ -200,3 +243,21 @@ def test_virial_stress_unequal_radii(tmp_path):
     got = runner.virial_stress_eq4(tmp_path / "forces2.h5", res["positions"], t.radius, v)
     assert np.abs(got - ref).max() < TABLE_TOL * scale
     assert np.abs(runner.stress_mpa(res["stress_volume"], v) - ref).max() > 100 * TABLE_TOL * scale
+
+
+def test_virial_stress_volumetric(tmp_path):
+    """With the volumetric term (strained fcc, x 1.03), eq. 4 plus the term's K V (J_i - 1)
+    J_i on the diagonal (``runner.virial_stress_eq4``) equals ab_models' virial stress on
+    2 ranks; without that diagonal it would not."""
+    t = fcc_tissue("contact")
+    t.positions[:, 0] *= 1.03
+    field = ab.ForceField(COEF, rest_length="contact", bond_compression="odd", volume_modulus=1.0,
+                          agent_volume=V_AGENT)
+    res, _ = lammps_forces(t, field, tmp_path, 2)
+    v = 1.3 * V_AGENT
+    ref = ab.tissue_virial_stress(t, field, volume=v)
+    pair = ab.tissue_virial_stress(t, ab.ForceField(COEF, rest_length="contact", bond_compression="odd"), volume=v)
+    scale = np.abs(ref).max()
+    got = runner.virial_stress_eq4(tmp_path / "forces2.h5", res["positions"], t.radius, v)
+    assert np.abs(got - ref).max() < TABLE_TOL * scale
+    assert np.abs(pair - ref).max() > 0.01 * scale
