@@ -17,7 +17,10 @@ bonding, locating, the per-step record, binning and the files stay those of
   force within coupling.max_iterations, and the virial stress per agent by paper eq. 4
   (``ab_lammps.runner.virial_stress_eq4``, exact lever arms) divided by the agent volume
   the Numba path uses (`multiscale.measures.agent_virial`: analysis.stress_volume);
-* `check_scene`: what the backend cannot do, refused before the FE runs (SceneError).
+* `check_scene`: the LAMMPS venv, checked before the FE runs.
+
+The volumetric many-body term (a calibration with K > 0, e.g. the default
+media_paper_bonds) runs in LAMMPS by ``fix external`` (``ab_lammps.worker.Volumetric``).
 
 Differences from the Numba path, by construction: the per-sub-step relaxation is FIRE
 (the Numba path takes overdamped steps), so the two agree after the final equilibration,
@@ -39,7 +42,6 @@ from ab_lammps import prepare, runner
 from ab_models.interactions import sphere_volume
 from coupling.drive import DriveReport, _final_report, _fix_lumen_and_ends
 
-from .bond_parameters import layered_bond_parameters
 from .errors import SceneError
 
 #: how the tissue is classed into LAMMPS types for the pipeline: one agent radius is exact;
@@ -62,15 +64,8 @@ def uses_lammps(scene: dict) -> bool:
 
 
 def check_scene(scene: dict) -> None:
-    """SceneError (one line, naming the key) for what agents.backend = "lammps" cannot do
-    beyond `multiscale.scene`'s checks: the volumetric many-body term (K > 0); ABInputError
-    when .venv-lammps is missing (``make setup-lammps``)."""
-    _, modulus, _ = layered_bond_parameters(scene)
-    k = np.max(np.atleast_1d(np.asarray(modulus, float)), initial=0.0)
-    if k > 0:
-        raise SceneError(f"agents.calibration = {scene['agents']['calibration']!r} has a volumetric term "
-                         f"(K = {k:g} MPa): agents.backend = 'lammps' needs K = 0 (e.g. calibration "
-                         "'media_paper_bonds_pair', or volume_modulus_mpa = 0)")
+    """Before the FE runs: ABInputError when .venv-lammps is missing (``make setup-lammps``).
+    (What the backend cannot do, mirror images, `multiscale.scene` refuses.)"""
     if runner.lammps_venv() is None:
         raise ab_models.ABInputError("agents.backend = 'lammps': no LAMMPS venv (.venv-lammps or "
                                      "$AB_LAMMPS_VENV); run make setup-lammps")

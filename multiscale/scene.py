@@ -197,7 +197,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "backend": Key("numba", str, "-", "Engine of the agent stage (relax the seeded tissue, drive, "
                        "equilibrate, virial stress): 'numba' (ab_models, one process) or 'lammps' "
                        "(ab_lammps: LAMMPS under `mpiexec -n agents.lammps_ranks`, needs `make setup-lammps`; "
-                       "no symmetry planes or mirror ends, no volumetric term: docs/lammps.md).", *_BACKEND),
+                       "no symmetry planes or mirror ends: docs/lammps.md).", *_BACKEND),
         "lammps_ranks": Key(1, int, "-", "MPI ranks of the LAMMPS process group (agents.backend = "
                             "'lammps'; `multiscale run --lammps-ranks K` sets it too).", *_int_range(1, 100000)),
     },
@@ -335,8 +335,7 @@ def _cross_checks(scene: dict) -> None:
 
 
 def _backend_checks(scene: dict) -> None:
-    """What agents.backend = 'lammps' cannot do (SceneError naming the key); the volumetric
-    term, which needs the calibration resolved, is checked by `multiscale.lammps_stage`."""
+    """What agents.backend = 'lammps' cannot do (SceneError naming the key): mirror images."""
     if scene["agents"]["backend"] != "lammps":
         return
     if scene["geometry"]["sector"] != "full":

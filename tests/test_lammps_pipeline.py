@@ -35,21 +35,15 @@ def test_lammps_refuses_mirror_images(override, key):
     assert "\n" not in str(exc.value)
 
 
-def test_lammps_refuses_the_volumetric_term():
-    scene = load_scene("coarse", ['agents.backend="lammps"'])  # media_paper_bonds: K = 1 MPa
-    with pytest.raises(SceneError, match="agents.calibration.*K = 1 MPa"):
-        lammps_stage.check_scene(scene)
-    with pytest.raises(SceneError, match="agents.calibration"):  # before the FE runs
-        pipeline.run_scene(scene, None, progress=False)
-
-
 def test_missing_venv_is_an_input_error(monkeypatch, tmp_path):
     monkeypatch.setenv("AB_LAMMPS_VENV", str(tmp_path / "nowhere"))
     with pytest.raises(ABInputError, match="make setup-lammps"):
         runner.run_worker(tmp_path, "forces", tmp_path / "out.h5")
-    scene = load_scene("coarse", ['agents.backend="lammps"', 'agents.calibration="media_paper_bonds_pair"'])
+    scene = load_scene("coarse", ['agents.backend="lammps"'])
     with pytest.raises(ABInputError, match="make setup-lammps"):
         lammps_stage.check_scene(scene)
+    with pytest.raises(ABInputError, match="make setup-lammps"):  # before the FE runs
+        pipeline.run_scene(scene, None, progress=False)
 
 
 @needs_lammps
@@ -67,6 +61,18 @@ def test_same_tissue_equal_answers_on_1_and_2_ranks():
         assert d["inner_radius_diff_mm"] <= 1e-4 and d["outer_radius_diff_mm"] <= 1e-4
     for k in ("lammps1", "lammps2"):
         assert runs[k]["equilibration"]["converged"] and runs[k]["equilibration"]["method"] == "lammps fire"
+
+
+@needs_lammps
+@pytest.mark.slow
+def test_same_tissue_equal_answers_volumetric():
+    """As above with the shipped media_paper_bonds (volumetric term, K = 1 MPa, by fix
+    external), 2 ranks: within 0.5 % of each component's largest bin stress, 1e-4 mm."""
+    runs = same_tissue_runs("coarse", "fixed", (2,), TINY + ['agents.calibration="media_paper_bonds"'])
+    d = compare(runs)["numba_vs_lammps2"]
+    for c, v in d["stress"].items():
+        assert v["bins"] > 5 and v["rel_to_max"] <= 5e-3, (c, v)
+    assert d["inner_radius_diff_mm"] <= 1e-4 and d["outer_radius_diff_mm"] <= 1e-4
 
 
 @needs_lammps

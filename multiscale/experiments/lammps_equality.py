@@ -14,13 +14,14 @@ For each scene and end condition, two comparisons of the binned virial stresses 
 Per component: the largest |difference| over the bins holding agents, divided by the largest
 |Numba stress| of that component over the bins ("rel_to_max"), and the largest per-bin
 relative difference over the bins whose |stress| is at least 10 % of that maximum
-("per_bin_rel"). Calibration: media_paper_bonds_pair (the pair model; the LAMMPS backend has
-no volumetric term yet). Writes results/lammps_equality.{json,md}. Run:
+("per_bin_rel"). Calibration: media_paper_bonds_pair (the pair model), or --calibration
+(media_paper_bonds: the volumetric term too). Writes results/lammps_equality.{json,md}. Run:
 
     NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 nice -n 5 \\
         .venv/bin/python -m multiscale.experiments.lammps_equality [--scenes coarse] [--ends fixed free]
-    (then, for the default scene's same-tissue comparison added to the same files:
-     ... lammps_equality --scenes default --ends fixed --skip-pipeline --merge)
+    (then, added to the same files: the default scene's same-tissue comparison,
+     ... lammps_equality --scenes default --ends fixed --skip-pipeline --merge, and coarse
+     with the volumetric term, ... lammps_equality --calibration media_paper_bonds --merge)
 """
 from __future__ import annotations
 
@@ -47,8 +48,9 @@ ITEMS = ["summary", "bins"]
 
 
 def scene_for(name: str, ends: str, backend: str, ranks: int = 1, overrides=()) -> dict:
-    """The scene ``name`` with the pair calibration, ``ends``, the backend and its ranks,
-    output.items ITEMS and further ``--set`` style ``overrides``."""
+    """The scene ``name`` with the pair calibration CALIBRATION (an ``agents.calibration=``
+    in ``overrides`` replaces it), ``ends``, the backend and its ranks, output.items ITEMS
+    and further ``--set`` style ``overrides``."""
     return load_scene(name, [f'agents.calibration="{CALIBRATION}"', f'loading.ends="{ends}"',
                              f'agents.backend="{backend}"', f"agents.lammps_ranks={ranks}",
                              f"output.items={json.dumps(ITEMS)}", *overrides])
@@ -145,8 +147,8 @@ def compare(runs: dict) -> dict:
 def markdown(result: dict) -> str:
     lines = ["# Numba and LAMMPS agent backends: equal answers?", "",
              f"Written by `multiscale/experiments/lammps_equality.py` ({result['utc']}, {result['host']}). "
-             f"Calibration `{CALIBRATION}` (the pair model: the LAMMPS backend has no volumetric term, "
-             "so the shipped `media_paper_bonds`, K = 1 MPa, is refused). Targets: per-bin stresses "
+             f"Calibration `{CALIBRATION}` (the pair model) unless the case names another (`media_paper_bonds`: "
+             "with the volumetric term, K = 1 MPa, in LAMMPS by `fix external`). Targets: per-bin stresses "
              "<= 0.5 %, radii <= 1e-4 mm, 1 vs 2 ranks 1e-8.", "",
              "Stress columns: the largest |difference| over the bins, divided by the component's largest "
              "|Numba stress| (circumferential / radial / axial); in brackets the largest per-bin relative "
@@ -224,6 +226,7 @@ def main(argv=None) -> int:
     ap.add_argument("--ends", nargs="+", default=["fixed", "free"])
     ap.add_argument("--ranks", nargs="+", type=int, default=[1, 2])
     ap.add_argument("--skip-pipeline", action="store_true")
+    ap.add_argument("--calibration", default=CALIBRATION, help="agents.calibration of the runs")
     ap.add_argument("--merge", action="store_true", help="keep the cases of an existing OUT.json (others "
                     "than those run now) and add these")
     ap.add_argument("--out", default=str(ROOT / "results" / "lammps_equality"))
@@ -232,18 +235,20 @@ def main(argv=None) -> int:
               "calibration": CALIBRATION, "cases": {}}
     if a.merge and Path(a.out + ".json").is_file():
         result["cases"] = json.loads(Path(a.out + ".json").read_text())["cases"]
+    extra = [f'agents.calibration="{a.calibration}"']
     for name in a.scenes:
         for ends in a.ends:
             block = {}
-            runs = same_tissue_runs(name, ends, a.ranks)
+            runs = same_tissue_runs(name, ends, a.ranks, extra)
             block["same_tissue"] = {"runs": runs, "compare": compare(runs)}
             if not a.skip_pipeline:
-                runs = {"numba": pipeline_run(name, ends, "numba", 1),
-                        "numba_seed1": pipeline_run(name, ends, "numba", 1, ["agents.seed=1"])}
+                runs = {"numba": pipeline_run(name, ends, "numba", 1, extra),
+                        "numba_seed1": pipeline_run(name, ends, "numba", 1, extra + ["agents.seed=1"])}
                 for k in a.ranks:
-                    runs[f"lammps{k}"] = pipeline_run(name, ends, "lammps", k)
+                    runs[f"lammps{k}"] = pipeline_run(name, ends, "lammps", k, extra)
                 block["pipeline"] = {"runs": runs, "compare": compare(runs)}
-            result["cases"][f"{name}, ends {ends}"] = block
+            label = "" if a.calibration == CALIBRATION else f", {a.calibration}"
+            result["cases"][f"{name}, ends {ends}{label}"] = block
             print(json.dumps({k: v["compare"] for k, v in block.items()}, indent=1), flush=True)
     for block in result["cases"].values():
         for kind in block.values():
