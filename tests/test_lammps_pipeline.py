@@ -27,6 +27,14 @@ def test_backend_keys_default_and_range():
         load_scene("coarse", ["agents.lammps_ranks=0"])
 
 
+def test_cli_lammps_ranks(capsys):
+    from multiscale import cli
+    assert cli.main(["run", "coarse", "--dry-run", "--lammps-ranks", "0"]) == 2
+    assert "agents.lammps_ranks" in capsys.readouterr().err
+    assert cli.main(["run", "--resume", "nowhere", "--lammps-ranks", "2"]) == 2
+    assert "--lammps-ranks: not with --resume" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("override, key", [('geometry.sector="quarter"', "geometry.sector"),
                                            ("coupling.mirror_ends=true", "coupling.mirror_ends")])
 def test_lammps_refuses_mirror_images(override, key):
