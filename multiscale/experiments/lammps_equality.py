@@ -201,11 +201,14 @@ def reading(result: dict) -> str:
     st, pl = _worst(result, "same_tissue", across), _worst(result, "pipeline", across)
     st_r, pl_r = _worst(result, "same_tissue", ranks), _worst(result, "pipeline", ranks)
     seeds = _worst(result, "pipeline", lambda p: p == "numba_vs_numba_seed1")
-    text = (f"From the same bonded tissue the backends agree: the largest bin difference is "
-            f"{st[0]:.1e} of a component's largest bin stress, the largest per-bin relative difference "
-            f"(bins above 10 % of it) {st[1]:.1e}, the radii within {st[2]:.1e} mm; the remainder is the "
-            "equilibration tolerance (coupling.equilibrium_tol 1e-4: each backend stops at its own point "
-            "below it) and the rest-length classes. 1 and 2 LAMMPS ranks agree to "
+    target = 5e-3
+    text = (f"From the same bonded tissue the largest bin difference is {st[0]:.1e} of a component's "
+            f"largest bin stress ({'within' if st[0] <= target else 'beyond'} the 0.5 % target), the largest "
+            f"per-bin relative difference (bins above 10 % of it) {st[1]:.1e} "
+            f"({'within' if st[1] <= target else 'beyond'} 0.5 %; see the tables for the case), the radii "
+            f"within {st[2]:.1e} mm ({'within' if st[2] <= 1e-4 else 'beyond'} 1e-4 mm). Not attributed "
+            "further; candidates: each backend's FIRE stops at its own point below coupling.equilibrium_tol "
+            "(1e-4 x the characteristic force), and the rest-length classes. 1 and 2 LAMMPS ranks agree to "
             f"{max(st_r[0], pl_r[0]):.1e} (stresses) and {max(st_r[2], pl_r[2]):.1e} mm (radii).")
     if any("pipeline" in block for block in result["cases"].values()):
         text += (f" The whole runs differ more: up to {pl[0]:.1e} of a component's largest bin stress "
@@ -214,9 +217,8 @@ def reading(result: dict) -> str:
                  "different jammed packing; a few agents then fall outside the mesh differently and the "
                  "bond set (cutoff 1.5 (R_i + R_j)) differs, so the two runs model two samples of the "
                  f"tissue. For scale, two Numba runs seeded with agents.seed 0 and 1 differ by up to "
-                 f"{seeds[0]:.1e} ({seeds[1]:.1e} per bin), radii {seeds[2]:.1e} mm. The per-bin targets "
-                 "(0.5 %) hold for the backends' physics from one tissue, not for two relaxations of the "
-                 "seeding.")
+                 f"{seeds[0]:.1e} ({seeds[1]:.1e} per bin), radii {seeds[2]:.1e} mm. The targets can only "
+                 "be asked of the backends from one tissue, not of two relaxations of the seeding.")
     return text
 
 
@@ -229,8 +231,12 @@ def main(argv=None) -> int:
     ap.add_argument("--calibration", default=CALIBRATION, help="agents.calibration of the runs")
     ap.add_argument("--merge", action="store_true", help="keep the cases of an existing OUT.json (others "
                     "than those run now) and add these")
+    ap.add_argument("--md-only", action="store_true", help="rewrite OUT.md from OUT.json, run nothing")
     ap.add_argument("--out", default=str(ROOT / "results" / "lammps_equality"))
     a = ap.parse_args(argv)
+    if a.md_only:
+        write_text(Path(a.out + ".md"), markdown(json.loads(Path(a.out + ".json").read_text())))
+        return 0
     result = {"utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "host": platform.node(),
               "calibration": CALIBRATION, "cases": {}}
     if a.merge and Path(a.out + ".json").is_file():
