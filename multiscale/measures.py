@@ -31,15 +31,29 @@ def agent_virial(scene: dict, geometry: WallGeometry, history, mirrored, field, 
     a list of its own (the drive's list is left as it is). ``held``: the (lumen, ends) masks
     of the agents the final equilibration holds (`coupling.held_agents`); their
     `boundary_virial` is added."""
-    volume = None
-    if scene["analysis"]["stress_volume"] == "tissue":
-        volume = geometry.deformed_wall_volume(history) / float(symmetry.agent_share(mirrored).sum())
-    sigma = ab_models.tissue_virial_stress(mirrored, field, volume=volume, nlist=nlist)
+    volume = _virial_volume(scene, geometry, history, mirrored)
+    sigma = ab_models.tissue_virial_stress(mirrored, field, volume=volume, nlist=nlist)[:mirrored.n_real]
     if held is not None:
-        forces = ab_models.tissue_forces(mirrored, field, nlist=nlist)
-        v = volume if volume is not None else 4.0 / 3.0 * np.pi * mirrored.radius ** 3
-        sigma += boundary_virial(geometry, history, mirrored.positions, forces, held, v)
-    return sigma[:mirrored.n_real]
+        sigma += held_boundary_stress(scene, geometry, history, mirrored, field, held, nlist)
+    return sigma
+
+
+def _virial_volume(scene: dict, geometry: WallGeometry, history, mirrored):
+    """The volume per agent (mm^3) of analysis.stress_volume: scalar for "tissue", None
+    (each agent's sphere) for "sphere"."""
+    if scene["analysis"]["stress_volume"] == "tissue":
+        return geometry.deformed_wall_volume(history) / float(symmetry.agent_share(mirrored).sum())
+    return None
+
+
+def held_boundary_stress(scene: dict, geometry: WallGeometry, history, mirrored, field, held,
+                         nlist=None) -> np.ndarray:
+    """`boundary_virial` of the held agents (n_real,3,3) MPa in the mirrored tissue's state,
+    with the forces of ``field`` and the volume per agent `agent_virial` uses."""
+    volume = _virial_volume(scene, geometry, history, mirrored)
+    forces = ab_models.tissue_forces(mirrored, field, nlist=nlist)
+    v = volume if volume is not None else 4.0 / 3.0 * np.pi * mirrored.radius ** 3
+    return boundary_virial(geometry, history, mirrored.positions, forces, held, v)[:mirrored.n_real]
 
 
 def boundary_virial(geometry: WallGeometry, history, positions: np.ndarray, forces: np.ndarray, held,
