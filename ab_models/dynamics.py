@@ -118,9 +118,10 @@ def equilibrate(tissue, field, tol=1e-3, max_iterations=20000, method="fire", pr
     bar = tqdm(total=max_iterations, initial=resumed, desc=f"equilibrate ({method})", unit="it") if progress else None
     ratio = np.inf
     converged = False
+    moved = None  # bound of the displacement since the list's build (forces_and_stats)
     try:
         while True:
-            stats = forces_and_stats(tissue, field, nl, f, state.velocity, mobile)
+            stats = forces_and_stats(tissue, field, nl, f, state.velocity, mobile, moved)
             _blowup_check(stats, fchar, state.iteration, method)
             ratio = np.sqrt(stats.max_f_sq) / fchar
             if ratio < tol:
@@ -129,10 +130,11 @@ def equilibrate(tissue, field, tol=1e-3, max_iterations=20000, method="fire", pr
             if state.iteration >= max_iterations:
                 break
             if method == "overdamped":
-                overdamped_step(tissue.positions, f, stats, mobile, rate, dmax)
+                step = overdamped_step(tissue.positions, f, stats, mobile, rate, dmax)
             else:
-                fire_step(state, tissue.positions, f, stats, mobile, dmax)
+                step = fire_step(state, tissue.positions, f, stats, mobile, dmax)
             _follow_sources(tissue)
+            moved = np.sqrt(stats.max_disp_sq) + step
             state.iteration += 1
             if bar is not None and state.iteration % 100 == 0:
                 bar.update(100)
@@ -162,14 +164,16 @@ def overdamped_relax(tissue, field, iterations, max_step=0.05, tol=0.0, f=None, 
     f = np.empty_like(tissue.positions) if f is None else f
     nl, _ = list_for(tissue, nlist, displacement_check=False)
     n = 0
+    moved = None
     while True:
-        stats = forces_and_stats(tissue, field, nl, f, f, mobile)  # (F.v, |v|^2 unused)
+        stats = forces_and_stats(tissue, field, nl, f, f, mobile, moved)  # (F.v, |v|^2 unused)
         _blowup_check(stats, fchar, n, "overdamped")
         fmax = np.sqrt(stats.max_f_sq)
         if fmax < tol * fchar or n >= iterations or fmax == 0:
             return n, fmax / fchar
-        overdamped_step(tissue.positions, f, stats, mobile, rate, dmax)
+        step = overdamped_step(tissue.positions, f, stats, mobile, rate, dmax)
         _follow_sources(tissue)
+        moved = np.sqrt(stats.max_disp_sq) + step
         n += 1
 
 

@@ -84,13 +84,14 @@ def _adapt(state, stats):
 
 def fire_step(state, positions, forces, stats, mobile, max_displacement):
     """One FIRE step from the forces (M,3) N at the current positions (M,3) mm (moved in
-    place) and their ``forces.ForceStats``; mobile (M,3) bool. Updates ``state``.
+    place) and their ``forces.ForceStats``; mobile (M,3) bool. Updates ``state``. Returns
+    an upper bound (mm) of the largest displacement of an agent in the step.
 
     The mixing ratio |v + dt F| / |F| comes from the fused sums. Step cap: |v_new_i| <=
     (1 - alpha)(max|v| + dt max|F|) + alpha ratio max|F| (max|v| = 0 after a reset); if that
     bound keeps every step below max_displacement, update and move are one pass
     (bit-identical to the two-pass path with scale 1); else the exact max|v_new| sets the
-    scale."""
+    scale. An uphill step first moves back by dt/2 |v| <= dt/2 max|v|."""
     dt, reset = _adapt(state, stats)
     v = state.velocity
     fmax = np.sqrt(stats.max_f_sq)
@@ -99,16 +100,28 @@ def fire_step(state, positions, forces, stats, mobile, max_displacement):
     ratio_vf = np.sqrt(max(vv, 0.0) / ff) if ff > 0 else 0.0
     alpha = state.alpha
     vbound = (1.0 - alpha) * ((0.0 if reset else np.sqrt(stats.max_v_sq)) + dt * fmax) + alpha * ratio_vf * fmax
+    back = 0.5 * dt * np.sqrt(stats.max_v_sq) if reset else 0.0
     if dt * vbound * (1.0 + 1e-9) <= max_displacement:
         ik.fire_step(positions, v, forces, mobile, dt, alpha, ratio_vf, reset)
+        step = dt * vbound
     else:
         vmax2 = ik.fire_update(positions, v, forces, mobile, dt, alpha, ratio_vf, reset)
         step = dt * np.sqrt(vmax2)
         ik.fire_move(positions, v, mobile, dt, max_displacement / step if step > max_displacement else 1.0)
+        step = min(step, max_displacement)
+    return _with_rounding(back + step)
+
+
+def _with_rounding(step):
+    """A displacement bound (mm) widened by the rounding of the position updates."""
+    return float(step) * (1.0 + 1e-9) + 1e-12
 
 
 def overdamped_step(positions, forces, stats, mobile, rate, max_displacement):
     """One steepest-descent step dx = a F on mobile axes, a = min(rate, max_displacement /
-    max|F|) (rate mm/N, ``stable_rate``)."""
+    max|F|) (rate mm/N, ``stable_rate``). Returns an upper bound (mm) of the largest
+    displacement of an agent in the step (a max|F|)."""
     fmax = np.sqrt(stats.max_f_sq)
-    ik.axpy_masked(positions, forces, mobile, min(rate, max_displacement / fmax))
+    a = min(rate, max_displacement / fmax)
+    ik.axpy_masked(positions, forces, mobile, a)
+    return _with_rounding(a * fmax)

@@ -98,11 +98,19 @@ def evaluate_forces(tissue, field, nl, out, velocity=None, mobile=None):
     return ForceStats(*(float(x) for x in kernels.reduce_parts(part))) if stats else None
 
 
-def forces_and_stats(tissue, field, nl, out, velocity, mobile):
+def forces_and_stats(tissue, field, nl, out, velocity, mobile, moved=None):
     """Forces into ``out`` and their :class:`ForceStats` in one pass over the neighbour
     list ``nl``; the list's displacement check is fused in (if some agent moved farther than
-    ``nl.limit2()`` allows, the list is rebuilt and the forces recomputed)."""
+    ``nl.limit2()`` allows, the list is rebuilt and the forces recomputed).
+
+    ``moved``: an upper bound (mm) of max_i |x_i - x0_i| at the current positions (the
+    previous pass's ``sqrt(max_disp_sq)`` plus the largest displacement of the step since),
+    or None. If it does not rule out a rebuild, the exact displacement check runs first and
+    a list that is out of date is rebuilt before the force pass (the same list and forces
+    as the check after the pass, without a force pass on the outdated list)."""
     nl.ensure(tissue)
+    if moved is not None and not moved * moved <= nl.limit2():
+        nl.update(tissue)
     st = evaluate_forces(tissue, field, nl, out, velocity, mobile)
     if not st.max_disp_sq <= nl.limit2():
         nl.rebuild(tissue)

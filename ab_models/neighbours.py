@@ -51,42 +51,67 @@ def _cell_coords(pos, lower, h, dims, cell):
 
 
 @njit(cache=True)
-def _counting_sort(cell, ncell, pos, rad):
-    """start (ncell+1,), agent ids sorted by cell, and their positions/radii copied in
-    that order (contiguous reads in the scan)."""
+def _cell_ids(cell, ncell):
+    """(start (ncell+1,), agent ids sorted by cell (stable: agent order within a cell),
+    the non-empty cells in order of their first agent) of a counting sort."""
     m = cell.shape[0]
     start = np.zeros(ncell + 1, np.int64)
+    order = np.empty(min(m, ncell), np.int64)
+    k = 0
     for i in range(m):
-        start[cell[i] + 1] += 1
+        c = cell[i]
+        if start[c + 1] == 0:
+            order[k] = c
+            k += 1
+        start[c + 1] += 1
     for c in range(ncell):
         start[c + 1] += start[c]
     fill = start[:-1].copy()
     ids = np.empty(m, np.int32)
-    cpos = np.empty((m, 3))
-    crad = np.empty(m)
     for i in range(m):
         c = cell[i]
-        k = fill[c]
-        ids[k] = i
+        ids[fill[c]] = i
+        fill[c] += 1
+    return start, ids, order[:k]
+
+
+@njit(cache=True, parallel=True)
+def _sorted_copy(ids, pos, rad):
+    """Positions (M,3) and radii (M,) in the cell-sorted order ``ids``."""
+    m = ids.shape[0]
+    cpos = np.empty((m, 3))
+    crad = np.empty(m)
+    for k in prange(m):
+        i = ids[k]
         cpos[k, 0] = pos[i, 0]
         cpos[k, 1] = pos[i, 1]
         cpos[k, 2] = pos[i, 2]
         crad[k] = rad[i]
-        fill[c] = k + 1
-    return start, ids, cpos, crad
+    return cpos, crad
+
+
+def _counting_sort(cell, ncell, pos, rad):
+    """start (ncell+1,), agent ids sorted by cell, their positions/radii copied in that
+    order (contiguous reads in the scan), and the non-empty cells in order of their first
+    agent (the scans visit cells in that order: with agents in Morton order, the rows
+    they write are close together in memory)."""
+    start, ids, order = _cell_ids(cell, ncell)
+    cpos, crad = _sorted_copy(ids, pos, rad)
+    return start, ids, cpos, crad, order
 
 
 # ---------------------------------------------------------------------------------------
 # Single-pass builders (used by the tissue): cells of size h/SUB with a (2 SUB + 1)^3
-# stencil, z-runs of consecutive cells contiguous in the cell-sorted copy, agents visited
-# in agent (Morton) order. Each
+# stencil, z-runs of consecutive cells contiguous in the cell-sorted copy; a cell's stencil
+# is gathered once for all its agents, cells visited in the order of their first agent. Each
 # row is written into a capacity-bounded buffer in one pass; rows that overflow are
 # rescanned into the final array (rare). Row contents are in cell-scan order: the result
 # does not depend on the number of threads.
 
 CAP = 16  # buffered non-bonded candidates per agent (overflowing rows are rescanned)
 SUB = 1   # cells per interaction range along each axis (1: 3x3x3 stencil; 2 tests 42 % fewer candidates but
-          # costs more in stencil bookkeeping: 1.40 vs 1.12 s CPU for the 1.77M-agent list, one thread)
+          # costs more in stencil bookkeeping: 1.40 vs 1.12 s CPU for the 1.77M-agent list, one thread, with
+          # the per-agent scan this file had before the per-cell gather)
 
 
 @njit(cache=True, parallel=True)
@@ -192,28 +217,62 @@ def _scan_row(i, xi, yi, zi, ri, c, start, ids, cpos, crad, dims, reach_sub, mar
     return k
 
 
-MARK_BLOCKS = 16  # agent blocks of the buffered scan (each marks the bonds of its agent in an (M,) stamp array)
+MARK_BLOCKS = 16  # cell blocks of the buffered scan (each marks the bonds of its agent in an (M,) stamp array)
 NO_MARK = np.zeros(0, np.int32)
 
 
+@njit(cache=True, inline="always")
+def _row_in_gathered(i, xi, yi, zi, ri, gx, gy, gz, gr, gi, n, hit, mark, out, o, cap):
+    """_scan_row on the n candidates of i's stencil gathered by _gather (same candidates,
+    same order, same arithmetic): first the branch-free distance test of all of them
+    (indices of the hits into ``hit``), then the stamp test (mark[j] == i: j is i or bonded
+    to i) on the hits only; writes the first ``cap`` into out[o:], returns the count."""
+    nh = 0
+    for q in range(n):
+        dx = gx[q] - xi
+        dy = gy[q] - yi
+        dz = gz[q] - zi
+        lim = ri + gr[q]
+        hit[nh] = q
+        nh += dx * dx + dy * dy + dz * dz < lim * lim
+    k = 0
+    for p in range(nh):
+        j = gi[hit[p]]
+        if mark[j] == i:
+            continue
+        if k < cap:
+            out[o + k] = j
+        k += 1
+    return k
+
+
 @njit(cache=True, parallel=True)
-def _scan_buffered(pos, rad, cell, start, ids, cpos, crad, skin, dims, reach_sub, bptr, bnbr, buf, cap, counts):
-    """Non-bonded neighbours of every agent into buf[i*cap:] (first cap) and counts. The
-    bonded test is a stamp array per block (mark[j] == i iff j is bonded to i or j == i)
-    instead of a search of i's bond row: half the cost of the scan. Rows are independent,
-    so the result does not depend on the blocks or threads."""
-    m = pos.shape[0]
-    per = (m + MARK_BLOCKS - 1) // MARK_BLOCKS
+def _scan_buffered(order, start, ids, cpos, crad, skin, dims, reach_sub, bptr, bnbr, buf, cap, counts, gcap):
+    """Non-bonded neighbours of every agent into buf[i*cap:] (first cap) and counts, cell by
+    cell: a cell's stencil is gathered once into contiguous scratch buffers for all its
+    agents (``_gather``, cell-scan order), the non-empty cells visited in the given
+    ``order``. The bonded test is a stamp array per block
+    (mark[j] == i iff j is bonded to i or j == i) instead of a search of i's bond row. Rows
+    are independent, so the result does not depend on the blocks or threads."""
+    m = ids.shape[0]
+    nc = order.shape[0]
+    per = (nc + MARK_BLOCKS - 1) // MARK_BLOCKS
     for blk in prange(MARK_BLOCKS):
         mark = np.full(m, -1, np.int32)
-        for i in range(blk * per, min(m, (blk + 1) * per)):
-            for e in range(bptr[i], bptr[i + 1]):
-                j = bnbr[e]
-                if 0 <= j < m:
-                    mark[j] = i
-            mark[i] = i
-            counts[i] = _scan_row(i, pos[i, 0], pos[i, 1], pos[i, 2], rad[i] + skin, cell[i], start, ids, cpos, crad,
-                                  dims, reach_sub, mark, bptr, bnbr, buf, i * cap, cap)
+        gx, gy, gz, gr, gi = _scratch(gcap)
+        hit = np.empty(gcap, np.int64)
+        for oc in range(blk * per, min(nc, (blk + 1) * per)):
+            c = order[oc]
+            n = _gather(c, start, cpos, crad, ids, dims, reach_sub, gx, gy, gz, gr, gi)
+            for s in range(start[c], start[c + 1]):
+                i = ids[s]
+                for e in range(bptr[i], bptr[i + 1]):
+                    j = bnbr[e]
+                    if 0 <= j < m:
+                        mark[j] = i
+                mark[i] = i
+                counts[i] = _row_in_gathered(i, cpos[s, 0], cpos[s, 1], cpos[s, 2], crad[s] + skin, gx, gy, gz, gr,
+                                             gi, n, hit, mark, buf, i * cap, cap)
 
 
 @njit(cache=True, parallel=True)
@@ -243,10 +302,11 @@ def tissue_neighbour_list(pos, rad, skin, bptr, bnbr):
     reach_sub = int(np.ceil((2.0 * float(rad.max()) + skin) / h))
     cell = np.empty(m, np.int64)
     _cell_coords(pos, lo, h, dims, cell)
-    start, ids, cpos, crad = _counting_sort(cell, int(np.prod(dims)), pos, rad)
+    start, ids, cpos, crad, order = _counting_sort(cell, int(np.prod(dims)), pos, rad)
     counts = np.empty(m, np.int64)
     buf = np.empty(m * CAP, np.int32)
-    _scan_buffered(pos, rad, cell, start, ids, cpos, crad, skin, dims, reach_sub, bptr, bnbr, buf, CAP, counts)
+    _scan_buffered(order, start, ids, cpos, crad, skin, dims, reach_sub, bptr, bnbr, buf, CAP, counts,
+                   _stencil_cap(start, reach_sub))
     ptr = np.zeros(m + 1, np.int64)
     np.cumsum(counts + np.diff(bptr), out=ptr[1:])
     nbr = np.empty(int(ptr[-1]), np.int32)
@@ -296,7 +356,7 @@ def bond_csr(pos, rad, cutoff):
     reach_sub = int(np.ceil(reach / h))
     cell = np.empty(m, np.int64)
     _cell_coords(pos, lo, h, dims, cell)
-    start, ids, cpos, crad = _counting_sort(cell, int(np.prod(dims)), pos, rad)
+    start, ids, cpos, crad, order = _counting_sort(cell, int(np.prod(dims)), pos, rad)
     counts = np.empty(m, np.int64)
     buf = np.empty(m * BOND_CAP, np.int32)
     gcap = _stencil_cap(start, reach_sub)
