@@ -1,11 +1,12 @@
 """The FIRE relaxation loop's parts against plain NumPy: one FIRE step (downhill, uphill,
-capped), the neighbour-list rebuild (rows, their order, the grid's bounding box) and the
-SELL layout's lane order."""
+capped) and its displacement bound, the overdamped step's bound, the displacement check
+before the force pass, the neighbour-list rebuild (rows, their order, overflowing rows,
+the grid's bounding box) and the SELL layout's lane order."""
 import numpy as np
 import pytest
 
 import ab_models as ab
-from ab_models import neighbours, sell
+from ab_models import forces, neighbours, sell
 from ab_models.forces import ForceStats
 
 R = 0.015
@@ -59,16 +60,56 @@ def test_fire_step_matches_numpy_reference(case):
     dmax = 1e-9 if case == "capped" else 1.0
     ex, ev, edt, ealpha, enpos = fire_step_np(x, v, f, mobile, state.dt, state.alpha, state.n_pos, p, dmax)
     pos = x.copy()
-    ab.fire_step(state, pos, f, _stats(f, v, mobile), mobile, dmax)
+    bound = ab.fire_step(state, pos, f, _stats(f, v, mobile), mobile, dmax)
     assert (state.dt, state.alpha, state.n_pos) == (edt, ealpha, enpos)
     np.testing.assert_allclose(state.velocity, ev, rtol=1e-12, atol=1e-300)
     np.testing.assert_allclose(pos - x, ex - x, rtol=1e-10, atol=1e-22)
     assert np.array_equal(pos[~mobile], x[~mobile]) and not np.any(state.velocity[~mobile])
     step = np.sqrt(np.max(np.sum((pos - x) ** 2, axis=1)))
+    assert step <= bound <= (dmax if case == "capped" else 20.0 * step) * (1 + 1e-6) + 1e-12  # a bound, not a loose one
     if case == "capped":
         assert step == pytest.approx(dmax, rel=1e-9)
     if case == "uphill":
         assert state.n_pos == 0 and state.alpha == p.astart
+
+
+def test_overdamped_step_bound_is_the_largest_move():
+    rng = np.random.default_rng(6)
+    x = rng.uniform(0, 1, (300, 3))
+    f = rng.normal(0, 1e-3, (300, 3))
+    mobile = rng.random((300, 3)) > 0.3
+    for rate, dmax in ((1.0, 1e9), (1.0, 1e-6)):
+        pos = x.copy()
+        bound = ab.fire.overdamped_step(pos, f, _stats(f, np.zeros_like(f), mobile), mobile, rate, dmax)
+        step = np.sqrt(np.max(np.sum((pos - x) ** 2, axis=1)))
+        assert step <= bound <= step * (1 + 1e-6) + 1e-12
+        assert step == pytest.approx(min(rate * np.sqrt(np.max(np.sum(np.where(mobile, f, 0) ** 2, axis=1))), dmax))
+
+
+def test_displacement_check_before_the_force_pass(monkeypatch):
+    """With a displacement bound that does not rule out a rebuild, forces_and_stats rebuilds
+    the outdated list before its one force pass; the forces and sums equal those of the
+    check after the pass (two passes), bit for bit; a bound within the limit skips the check."""
+    field = ab.ForceField(MEDIA)
+    runs = {}
+    for moved in (None, "bound", "small"):
+        t = _block(4)
+        nl = ab.NeighbourList(t)
+        t.positions[7] += [0.6 * nl.skin, 0.0, 0.0]  # beyond the list's limit skin/2
+        bound = 0.6 * nl.skin * (1 + 1e-9) if moved == "bound" else 1e-9 if moved == "small" else None
+        passes = []
+        real = forces.evaluate_forces
+        monkeypatch.setattr(forces, "evaluate_forces", lambda *a: passes.append(1) or real(*a))
+        f = np.empty_like(t.positions)
+        v = np.ones_like(f)
+        st = forces.forces_and_stats(t, field, nl, f, v, t.mobile, bound)
+        monkeypatch.setattr(forces, "evaluate_forces", real)
+        runs[moved] = (f, st, len(passes), nl.builds)
+    f0, st0, n0, b0 = runs[None]
+    f1, st1, n1, b1 = runs["bound"]
+    assert (n0, b0, n1, b1) == (2, 2, 1, 2)
+    assert np.array_equal(f0, f1) and st0 == st1 and st1.max_disp_sq == 0.0
+    assert runs["small"][2:] == (2, 2)  # a (wrong) small bound: the check after the pass still rebuilds
 
 
 def _block(seed=3):
@@ -78,9 +119,9 @@ def _block(seed=3):
     return t
 
 
-def test_neighbour_list_rows_match_brute_force_in_cell_scan_order():
+@pytest.mark.parametrize("skin", [R, 3 * R])
+def test_neighbour_list_rows_match_brute_force_in_cell_scan_order(skin):
     t = _block()
-    skin = R
     ptr, nbr, counts = neighbours.tissue_neighbour_list(t.positions, t.radius, skin, t.bond_ptr, t.bond_nbr)
     x = t.positions
     d2 = np.sum((x[:, None, :] - x[None, :, :]) ** 2, axis=2)
@@ -90,6 +131,7 @@ def test_neighbour_list_rows_match_brute_force_in_cell_scan_order():
     c = np.clip(((x - lo) / h).astype(int), 0, dims - 1)
     cell = (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
     assert counts.sum() > 50  # the perturbation made non-bonded contacts
+    assert (skin == R) == (counts.max() <= neighbours.CAP)  # the larger skin: rows rescanned past the buffer
     for i in range(t.n_agents):
         bonds = t.bond_nbr[t.bond_ptr[i]:t.bond_ptr[i + 1]]
         row = nbr[ptr[i]:ptr[i + 1]]
