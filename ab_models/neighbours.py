@@ -7,6 +7,7 @@ deterministic for any thread count.
 """
 import math
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -217,7 +218,8 @@ def _scan_row(i, xi, yi, zi, ri, c, start, ids, cpos, crad, dims, reach_sub, mar
     return k
 
 
-MARK_BLOCKS = 16  # cell blocks of the buffered scan (each marks the bonds of its agent in an (M,) stamp array)
+MARK_BLOCKS_PER_THREAD = 2  # cell blocks of the buffered scan per Numba thread (each block fills an (M,) stamp
+                            # array: 16 blocks cost 10 % more CPU than 4 on the 1.77M-agent list)
 NO_MARK = np.zeros(0, np.int32)
 
 
@@ -247,17 +249,17 @@ def _row_in_gathered(i, xi, yi, zi, ri, gx, gy, gz, gr, gi, n, hit, mark, out, o
 
 
 @njit(cache=True, parallel=True)
-def _scan_buffered(order, start, ids, cpos, crad, skin, dims, reach_sub, bptr, bnbr, buf, cap, counts, gcap):
+def _scan_buffered(order, start, ids, cpos, crad, skin, dims, reach_sub, bptr, bnbr, buf, cap, counts, gcap, nblocks):
     """Non-bonded neighbours of every agent into buf[i*cap:] (first cap) and counts, cell by
     cell: a cell's stencil is gathered once into contiguous scratch buffers for all its
     agents (``_gather``, cell-scan order), the non-empty cells visited in the given
-    ``order``. The bonded test is a stamp array per block
+    ``order``, in ``nblocks`` blocks. The bonded test is a stamp array per block
     (mark[j] == i iff j is bonded to i or j == i) instead of a search of i's bond row. Rows
     are independent, so the result does not depend on the blocks or threads."""
     m = ids.shape[0]
     nc = order.shape[0]
-    per = (nc + MARK_BLOCKS - 1) // MARK_BLOCKS
-    for blk in prange(MARK_BLOCKS):
+    per = (nc + nblocks - 1) // nblocks
+    for blk in prange(nblocks):
         mark = np.full(m, -1, np.int32)
         gx, gy, gz, gr, gi = _scratch(gcap)
         hit = np.empty(gcap, np.int64)
@@ -306,7 +308,7 @@ def tissue_neighbour_list(pos, rad, skin, bptr, bnbr):
     counts = np.empty(m, np.int64)
     buf = np.empty(m * CAP, np.int32)
     _scan_buffered(order, start, ids, cpos, crad, skin, dims, reach_sub, bptr, bnbr, buf, CAP, counts,
-                   _stencil_cap(start, reach_sub))
+                   _stencil_cap(start, reach_sub), MARK_BLOCKS_PER_THREAD * numba.get_num_threads())
     ptr = np.zeros(m + 1, np.int64)
     np.cumsum(counts + np.diff(bptr), out=ptr[1:])
     nbr = np.empty(int(ptr[-1]), np.int32)
