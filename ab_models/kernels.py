@@ -306,6 +306,16 @@ def _store_part(part, c, p_fv, p_ff, p_vv, p_fm, p_dx, p_vm):
     part[c, 5] = p_vm
 
 
+@njit(cache=True, inline="always")
+def _chunk_stats(lo, hi, pos, v, mobile, x0, out, part, c):
+    """The sums of _agent_stats over agents lo..hi-1 (forces read back from ``out``) into part[c]."""
+    p_fv = p_ff = p_vv = p_fm = p_dx = p_vm = 0.0
+    for i in range(lo, hi):
+        p_fv, p_ff, p_vv, p_fm, p_dx, p_vm = _agent_stats(i, out[i, 0], out[i, 1], out[i, 2], pos[i, 0], pos[i, 1],
+                                                         pos[i, 2], v, mobile, x0, p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
+    _store_part(part, c, p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
+
+
 @njit(cache=True)
 def reduce_parts(part):
     """Combine the (NCHUNK,6) chunk results of forces_nl in a fixed order."""

@@ -31,7 +31,7 @@ from numba import njit, prange
 
 from . import kernels, sell_ir
 from .jit import cached_njit
-from .kernels import C3PI, C27PI2, C36PI, FASTMATH, NCHUNK, _agent_stats, _store_part
+from .kernels import C3PI, C27PI2, C36PI, FASTMATH, NCHUNK, _chunk_stats
 
 LANES = sell_ir.host_lanes()  # agents per block: one vector register of float64
 WINDOW = 128   # agents sorted by entry count within windows of this many (a multiple of the lanes)
@@ -177,12 +177,11 @@ def _forces_sell(pos, rad, sptr, snbr, srest, agent, window, lanes, coef, b, com
     must be the kernel's LANES); q (M,10) ``volumetric.agent_terms`` and ref (M,3) the
     reference positions (mm) for the volumetric term, or both None (without it; a
     specialisation of its own). Forces (N) into out (M,3); with ``stats`` the integrator
-    sums per chunk into part (NCHUNK,6) (``kernels.reduce_parts``), summed in agent order
-    over the chunk's agents, window by window right after the window's forces. Per entry
-    (``sell_ir._pair_sums``): j >= 0 a bond, ~j a repulsion-only entry (bond term masked
-    off); Hertz repulsion once overlapping, the polynomial bond force (eq. 2) in tension
-    (or in compression with ``compress``); the clamps give exactly zero outside their
-    ranges. 2D arrays C-contiguous."""
+    sums per chunk into part (NCHUNK,6) (``kernels.reduce_parts``), in a second pass over
+    the chunk's agents. Per entry (``sell_ir._pair_sums``): j >= 0 a bond, ~j a
+    repulsion-only entry (bond term masked off); Hertz repulsion once overlapping, the
+    polynomial bond force (eq. 2) in tension (or in compression with ``compress``); the
+    clamps give exactly zero outside their ranges. 2D arrays C-contiguous."""
     if lanes != LANES:
         raise ValueError("forces_sell: the layout's lane count differs from the kernel's")
     m = pos.shape[0]
@@ -191,21 +190,11 @@ def _forces_sell(pos, rad, sptr, snbr, srest, agent, window, lanes, coef, b, com
     s0, rh, ss0, kh, c0, c1, c2, c3, c4, c5 = uniform_pair_constants(rad, coef, b)  # rh: effective radius r/2
     lo = -1e300 if compress else 0.0
     cs = (s0, rh, ss0, kh, c0, c1, c2, c3, c4, c5, C3PI * rh, C36PI * rh, C27PI2 * rh * rh, lo)
-    wb = window // LANES
     for c in prange(NCHUNK):
-        p_fv = p_ff = p_vv = p_fm = p_dx = p_vm = 0.0
-        b1 = min(nblk, (c + 1) * size)
-        for w0 in range(c * size, b1, wb):  # window by window: its agents' sums while their rows are in cache
-            w1 = min(b1, w0 + wb)
-            for blk in range(w0, w1):
-                _block_forces(pos, snbr, srest, agent, out, blk * LANES, m, sptr[blk], sptr[blk + 1], cs, ref, q)
-            if stats:
-                for i in range(w0 * LANES, min(m, w1 * LANES)):
-                    p_fv, p_ff, p_vv, p_fm, p_dx, p_vm = _agent_stats(i, out[i, 0], out[i, 1], out[i, 2], pos[i, 0],
-                                                                     pos[i, 1], pos[i, 2], v, mobile, x0, p_fv, p_ff,
-                                                                     p_vv, p_fm, p_dx, p_vm)
+        for blk in range(c * size, min(nblk, (c + 1) * size)):
+            _block_forces(pos, snbr, srest, agent, out, blk * LANES, m, sptr[blk], sptr[blk + 1], cs, ref, q)
         if stats:
-            _store_part(part, c, p_fv, p_ff, p_vv, p_fm, p_dx, p_vm)
+            _chunk_stats(min(m, c * size * LANES), min(m, (c + 1) * size * LANES), pos, v, mobile, x0, out, part, c)
 
 
 def _volumetric_terms_sell(pos, ref, sptr, snbr, agent, lanes, kv, span_min, out):
