@@ -153,34 +153,6 @@ class _KernelBuilder:
         return _Vec(self, self.b.call(self._gather, [self.addresses(base, row3, k), ir.Constant(_I32, 8),
                                                      self.const(1, self.vbool), ir.Constant(self.vf64, None)]))
 
-    def rows3(self, base, j):
-        """(x, y, z) vectors of the rows base[j_l, 0:3] of an (M,3) double array over the lanes
-        (j <lanes x i64>): per lane one 2-double load of (x, y) and one load of z, then
-        shuffles (the same values as three ``gather`` calls, with fewer instructions where
-        the target has no fast gather)."""
-        b = self.b
-        vf2 = ir.VectorType(_F64, 2)
-        xy, zs = [], []
-        for lane in range(self.n):
-            jl = b.extract_element(j, ir.Constant(_I32, lane))
-            p = b.gep(base, [b.mul(jl, ir.Constant(_I64, 3))])
-            xy.append(b.load(b.bitcast(p, ir.PointerType(vf2)), align=8))
-            zs.append(b.load(b.gep(p, [ir.Constant(_I64, 2)]), align=8))
-        out = []
-        for k in range(2):  # x (k = 0) and y (k = 1) of all lanes
-            pairs = [b.shuffle_vector(xy[l], xy[l + 1], ir.Constant(ir.VectorType(_I32, 2), [k, 2 + k]))
-                     for l in range(0, self.n, 2)]
-            while len(pairs) > 1:
-                w = pairs[0].type.count
-                idx = ir.Constant(ir.VectorType(_I32, 2 * w), list(range(2 * w)))
-                pairs = [b.shuffle_vector(pairs[i], pairs[i + 1], idx) for i in range(0, len(pairs), 2)]
-            out.append(_Vec(self, pairs[0]))
-        z = ir.Constant(self.vf64, None)
-        for lane, zl in enumerate(zs):
-            z = b.insert_element(z, zl, ir.Constant(_I32, lane))
-        out.append(_Vec(self, z))
-        return out
-
     def live_lanes(self, q, m):
         """<lanes x i1>: lane l holds a real agent (q + l < m; the last block's padding lanes do not)."""
         b = self.b
@@ -235,10 +207,10 @@ def _pair_sums(kb, pos, snbr, srest, e0, e1, u, x, y, z, cs, vol=None):
     s0, rh, ss0, kh, c0, c1, c2, c3, c4, c5, h1, h2, h3, lo = [kb.vec(c) for c in cs]
 
     def entry(e, j, bond, sums):
-        px, py, pz = kb.rows3(pos, j)
-        dx = px - x
-        dy = py - y
-        dz = pz - z
+        j3 = b.mul(j, kb.const(3, kb.vi64))
+        dx = kb.gather(pos, j3, 0) - x
+        dy = kb.gather(pos, j3, 1) - y
+        dz = kb.gather(pos, j3, 2) - z
         # padding (j = the lane's own agent): d > 0 and zero force; a real coincident pair gives NaN
         pad = kb.where(b.icmp_unsigned("==", j, u), 1e-300, 0.0)
         d = kb.sqrt(dx * dx + dy * dy + dz * dz + pad)
@@ -254,7 +226,7 @@ def _pair_sums(kb, pos, snbr, srest, e0, e1, u, x, y, z, cs, vol=None):
         new = [f + w * dd for f, dd in zip(sums, (dx, dy, dz))]
         if vol is not None:
             ref, q, own_ref, own_q = vol
-            ex, ey, ez = [r - own_ref[k] for k, r in enumerate(kb.rows3(ref, j))]
+            ex, ey, ez = [kb.gather(ref, j3, k) - own_ref[k] for k in range(3)]
             qj = [kb.gather(q, b.mul(j, kb.const(10, kb.vi64)), k) for k in range(9)]
             for r in range(3):
                 t = ((own_q[3 * r] + qj[3 * r]) * ex + (own_q[3 * r + 1] + qj[3 * r + 1]) * ey
@@ -282,8 +254,9 @@ def _volumetric_rows(kb, pos, ref, snbr, e0, e1, u3, kv, span_min):
     rx0, ry0, rz0 = [kb.gather(ref, u3, k) for k in range(3)]
 
     def entry(e, j, bond, sums):
-        dx, dy, dz = [kb.where(bond, r - r0, 0.0) for r, r0 in zip(kb.rows3(ref, j), (rx0, ry0, rz0))]
-        rx, ry, rz = [p - p0 for p, p0 in zip(kb.rows3(pos, j), (x, y, z))]
+        j3 = b.mul(j, kb.const(3, kb.vi64))
+        dx, dy, dz = [kb.where(bond, kb.gather(ref, j3, k) - r0, 0.0) for k, r0 in enumerate((rx0, ry0, rz0))]
+        rx, ry, rz = [kb.gather(pos, j3, k) - p0 for k, p0 in enumerate((x, y, z))]
         terms = [rx * dx, rx * dy, rx * dz, ry * dx, ry * dy, ry * dz, rz * dx, rz * dy, rz * dz,
                  dx * dx, dx * dy, dx * dz, dy * dy, dy * dz, dz * dz]
         return [s_ + t for s_, t in zip(sums, terms)] + [sums[15] + kb.where(bond, 1.0, 0.0)]
