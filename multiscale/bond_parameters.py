@@ -155,6 +155,8 @@ def auto_calibration(scene: dict, log=None) -> Path:
     path = calibration_cache_dir() / f"{digest}.json"
     if path.is_file():
         return path
+    print(f"multiscale: making the bond calibration for agents of {key['radius_mm']:g} mm (once; minutes; "
+          f"cached as {path})", flush=True)
     t0 = time.perf_counter()
     record = calibrate_tests(key["material_C_i0_mpa"], rule=key["coefficient_rule"],
                              volume_moduli=AUTO_VOLUME_MODULI, size=key["block_mm"], radius=key["radius_mm"],
