@@ -111,6 +111,24 @@ def test_virial_stress_equal_radii(tmp_path):
     assert np.abs(got - ref).max() < TABLE_TOL * np.abs(ref).max()
 
 
+def _both_equilibria(t, field, tmp_path):
+    """FIRE to 1e-7 x the characteristic force from t's positions: in LAMMPS on 1 and 2 ranks
+    (each run checked to reach it) and in ab_models (t is left at its equilibrium). Returns
+    (start positions, ab_models report, {ranks: (result arrays, attrs)})."""
+    fchar = ab.characteristic_force(field, t.radius)
+    start = t.positions.copy()
+    prepare.prepare_system(t, field, tmp_path / "system")
+    rep = ab.equilibrate(t, field, tol=1e-7, max_iterations=50000)
+    assert rep.converged
+    runs = {}
+    for ranks in (1, 2):
+        res, attrs = runner.run_worker(tmp_path / "system", "minimize", tmp_path / f"min{ranks}.h5", ranks=ranks,
+                                       ftol=1e-7 * fchar, dmax=0.05 * R, maxiter=50000)
+        assert attrs["max_force_n"] < 1e-7 * fchar * 1.0001, attrs
+        runs[ranks] = (res, attrs)
+    return start, rep, runs
+
+
 def test_fire_equilibrium_matches(tmp_path):
     """FIRE in LAMMPS (fix setforce holding the agents of both x-ends, and every agent's z
     axis below the middle) reaches the equilibrium of ab_models.equilibrate from the same
@@ -121,15 +139,8 @@ def test_fire_equilibrium_matches(tmp_path):
     t.mobile[(x < x.min() + R) | (x > x.max() - R)] = False
     t.mobile[t.positions[:, 2] < t.positions[:, 2].mean(), 2] = False
     field = ab.ForceField(COEF, rest_length="initial", bond_compression="odd")
-    fchar = ab.characteristic_force(field, t.radius)
-    start = t.positions.copy()
-    prepare.prepare_system(t, field, tmp_path / "system")
-    rep = ab.equilibrate(t, field, tol=1e-7, max_iterations=50000)
-    assert rep.converged
-    for ranks in (1, 2):
-        res, attrs = runner.run_worker(tmp_path / "system", "minimize", tmp_path / f"min{ranks}.h5", ranks=ranks,
-                                       ftol=1e-7 * fchar, dmax=0.05 * R, maxiter=50000)
-        assert attrs["max_force_n"] < 1e-7 * fchar * 1.0001, attrs
+    start, rep, runs = _both_equilibria(t, field, tmp_path)
+    for ranks, (res, attrs) in runs.items():
         held = ~t.mobile
         assert np.abs(res["positions"][held] - start[held]).max() == 0.0
         dev = np.linalg.norm(res["positions"] - t.positions, axis=1).max()
@@ -174,15 +185,8 @@ def test_volumetric_fire_equilibrium(tmp_path):
     t.positions[:, 0] *= 1.03
     field = ab.ForceField(COEF, rest_length="initial", bond_compression="odd", volume_modulus=1.0,
                           agent_volume=V_AGENT)
-    fchar = ab.characteristic_force(field, t.radius)
-    start = t.positions.copy()
-    prepare.prepare_system(t, field, tmp_path / "system")
-    rep = ab.equilibrate(t, field, tol=1e-7, max_iterations=50000)
-    assert rep.converged
-    for ranks in (1, 2):
-        res, attrs = runner.run_worker(tmp_path / "system", "minimize", tmp_path / f"min{ranks}.h5", ranks=ranks,
-                                       ftol=1e-7 * fchar, dmax=0.05 * R, maxiter=50000)
-        assert attrs["max_force_n"] < 1e-7 * fchar * 1.0001, attrs
+    start, rep, runs = _both_equilibria(t, field, tmp_path)
+    for ranks, (res, attrs) in runs.items():
         dev = np.linalg.norm(res["positions"] - t.positions, axis=1).max()
         moved = np.linalg.norm(t.positions - start, axis=1).max()
         assert moved > 0.05 * R and dev < 1e-4 * R, (ranks, dev, moved, attrs["iterations"], rep.iterations)
